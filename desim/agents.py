@@ -1,0 +1,93 @@
+"""The SimPy processes of a run: plain generator functions, world and streams explicit.
+
+Per vehicle: a sensing loop (own period and phase: measure, goal, replan; every
+``detector.period`` it also feeds the sign-test detector) and, when enabled, beacon and
+protocol loops (:mod:`desim.protocol_agent`).  Fleet-wide: the motion integrator (one
+vectorized step for all vehicles, equivalent to per-vehicle loops since the dynamics
+are decoupled given the plans), the fault schedule and the timeseries sampler.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Generator
+
+import numpy as np
+import simpy
+
+from desim.world import World
+
+__all__ = ["beacon_process", "fault_process", "motion_process", "sampler_process", "sensing_process"]
+
+Proc = Generator[simpy.Event, object, None]
+
+
+def sensing_process(env: simpy.Environment, world: World, i: int, phase: float) -> Proc:
+    """Vehicle i's sensing loop (seed II.C-D and V.B).
+
+    Detector samples are taken on sensing ticks: every ``round(detector.period /
+    sensing_period)``-th tick, so the sample reuses the plan of that very tick (the -∇η
+    path length with the others held fixed at the measured positions).
+    """
+    timing = world.sc.timing
+    every = max(1, round(world.sc.detector.period / timing.sensing_period))
+    tick = 0
+    if phase > 0:
+        yield env.timeout(phase)
+    while True:
+        if world.alive[i]:
+            path = world.sense(i)
+            if tick % every == 0:
+                world.detector_sample(i, path, path.points[0])
+            tick += 1
+        yield env.timeout(timing.sensing_period)
+
+
+def motion_process(env: simpy.Environment, world: World) -> Proc:
+    """Fixed-step integration of the fleet's dynamics."""
+    dt = world.sc.timing.motion_step
+    while True:
+        yield env.timeout(dt)
+        world.move(dt)
+
+
+def sampler_process(env: simpy.Environment, world: World) -> Proc:
+    """Timeseries rows at a fixed interval (DESIGN 5)."""
+    interval = world.sc.recording.interval
+    while True:
+        world.record_sample()
+        yield env.timeout(interval)
+
+
+def fault_process(env: simpy.Environment, world: World) -> Proc:
+    """Carry out the fault schedule, given as data (DESIGN 3.6), in time then input order."""
+    changes: list[tuple[float, int, int, str, bool]] = []
+    for k, f in enumerate(world.sc.faults):
+        changes.append((f.start, k, f.vehicle, f.kind, True))
+        if f.end is not None:
+            changes.append((f.end, k, f.vehicle, f.kind, False))
+    changes.sort(key=lambda c: (c[0], c[1], not c[4]))
+    for t, _, vehicle, kind, start in changes:
+        if t > env.now:
+            yield env.timeout(t - env.now)
+        world.apply_fault(vehicle, kind, start)
+
+
+def beacon_process(env: simpy.Environment, world: World, i: int, phase: float) -> Proc:
+    """Broadcast vehicle i's position every beacon period (knowledge mode ``beacons``)."""
+    from desim.network import Beacon
+
+    period = world.sc.sensing.beacon_period
+    if phase > 0:
+        yield env.timeout(phase)
+    while True:
+        if world.alive[i] and world.channel is not None:
+            world.channel.broadcast(i, Beacon(i, float(world.pos[i, 0]), float(world.pos[i, 1])))
+        yield env.timeout(period)
+
+
+def phases(world: World) -> np.ndarray:
+    """Per-vehicle sensing phase: all zero (aligned) or seeded uniform in one period."""
+    timing = world.sc.timing
+    if timing.sensing_phase == "aligned":
+        return np.zeros(world.n)
+    return world.streams.get("phase").uniform(0.0, timing.sensing_period, size=world.n)

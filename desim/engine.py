@@ -1,0 +1,156 @@
+"""`simulate`: build a world from a scenario, run its processes, return its tables.
+
+The result holds the DESIGN section 5 tables in memory (pandas DataFrames): one `runs`
+row, `events`, `timeseries`, `detector` and `messages`.  Writing them to Parquet is the
+job of the layer above (`scenarios.dataset`), so notebooks and tests can simulate
+without touching the disk.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from desim import agents
+from desim.config import Scenario
+from desim.metrics import run_outcomes
+from desim.recording import event_digest
+from desim.rng import Streams, run_seed_sequence
+from desim.world import World
+
+__all__ = ["RunResult", "simulate"]
+
+# Scenario fields already in the run's identity columns.
+_IDENTITY = frozenset({"name", "seed", "description"})
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """Tables of one run.  ``run`` is the `runs` row as a dict."""
+
+    run: dict
+    events: pd.DataFrame
+    timeseries: pd.DataFrame
+    detector: pd.DataFrame
+    messages: pd.DataFrame
+    final_positions: np.ndarray
+
+    def tables(self) -> dict[str, pd.DataFrame]:
+        return {
+            "runs": pd.DataFrame([self.run]),
+            "events": self.events,
+            "timeseries": self.timeseries,
+            "detector": self.detector,
+            "messages": self.messages,
+        }
+
+
+def build_world(
+    scenario: Scenario, seq: np.random.SeedSequence, run_id: int = 0, help_enabled: bool = True
+) -> World:
+    """A world with every process of the run started, in vehicle id order."""
+    world = World(scenario, Streams(seq), run_id=run_id)
+    env = world.env
+    needs_channel = scenario.sensing.knowledge == "beacons" or (help_enabled and scenario.help)
+    world.channel = None
+    if needs_channel:
+        from desim.network import Channel
+
+        world.channel = Channel(
+            env,
+            scenario.network,
+            world.streams.get("network"),
+            world.n,
+            positions=lambda: world.pos,
+            alive=lambda v: bool(world.alive[v]),
+            run_id=run_id,
+        )
+    ph = agents.phases(world)
+    env.process(agents.fault_process(env, world))
+    for i in range(world.n):
+        env.process(agents.sensing_process(env, world, i, float(ph[i])))
+    if world.channel is not None:
+        from desim.protocol_agent import start_radio
+
+        start_radio(env, world, ph, help_enabled=help_enabled and scenario.help)
+    env.process(agents.motion_process(env, world))
+    if scenario.recording.timeseries:
+        env.process(agents.sampler_process(env, world))
+    return world
+
+
+def simulate(
+    scenario: Scenario,
+    seed: int | None = None,
+    *,
+    run_id: int = 0,
+    seed_sequence: np.random.SeedSequence | None = None,
+    baseline: bool = True,
+    help_enabled: bool = True,
+) -> RunResult:
+    """Run one scenario to its duration.
+
+    Parameters
+    ----------
+    scenario : the validated configuration.
+    seed : overrides ``scenario.seed``; ignored when ``seed_sequence`` is given (sweeps
+        pass run r's ``SeedSequence(root, spawn_key=(r,))``).
+    baseline : when the help protocol is on, also run the same seed with it off and
+        report ``no_help_final_cost`` (DESIGN 5).
+    help_enabled : False runs the no-help baseline itself.
+    """
+    if not isinstance(scenario, Scenario):
+        raise TypeError(f"scenario must be a desim.config.Scenario, got {type(scenario).__name__}")
+    seed = scenario.seed if seed is None else seed
+    seq = seed_sequence if seed_sequence is not None else run_seed_sequence(seed)
+    t0 = time.perf_counter()
+    world = build_world(scenario, seq, run_id=run_id, help_enabled=help_enabled)
+    initial_cost = float(world.tessellation().total_cost)
+    world.env.run(until=scenario.timing.duration)
+    final_cost = float(world.tessellation().total_cost)
+    frames = world.rec.frames()
+    messages = (
+        world.channel.records_frame() if world.channel is not None else _empty_messages(run_id)
+    )
+    digest = event_digest(frames["events"], world.pos)
+    run = {
+        "run_id": run_id,
+        "seed": int(seed),
+        "status": "ok",
+        "scenario": scenario.name,
+        "n_vehicles": world.n,
+        "help": bool(help_enabled and scenario.help),
+        "initial_cost": initial_cost,
+        "final_cost": final_cost,
+    }
+    run.update(run_outcomes(world, frames["events"], messages))
+    if baseline and help_enabled and scenario.help:
+        base = simulate(
+            scenario, seed, run_id=run_id, seed_sequence=seq, baseline=False, help_enabled=False
+        )
+        run["no_help_final_cost"] = base.run["final_cost"]
+    else:
+        run["no_help_final_cost"] = final_cost if not (help_enabled and scenario.help) else np.nan
+    run["event_digest"] = digest
+    run["n_events"] = len(frames["events"])
+    run["wall_s"] = time.perf_counter() - t0
+    run["error"] = None
+    # Flattened parameters under their dotted names (DESIGN 5: `network.loss`, ...).
+    run.update({k: v for k, v in scenario.flat().items() if k not in _IDENTITY})
+    return RunResult(
+        run=run,
+        events=frames["events"],
+        timeseries=frames["timeseries"],
+        detector=frames["detector"],
+        messages=messages,
+        final_positions=world.pos.copy(),
+    )
+
+
+def _empty_messages(run_id: int) -> pd.DataFrame:
+    from desim.network import MESSAGE_COLUMNS
+
+    return pd.DataFrame({c: pd.Series(dtype=t) for c, t in MESSAGE_COLUMNS.items()})

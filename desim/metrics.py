@@ -1,0 +1,83 @@
+"""Outcome figures of one run for its `runs` row (DESIGN 5): detection and messages.
+
+Ground truth for the detector (seed Section V): an injected ``navigation`` or ``stuck``
+fault is a real blockage from its start to its end; so is a planner trap (the flow
+stalls at p~* != p*, seed V.B), which the world flags as ``stalled`` in the detection
+event.  A ``fault_detected`` event is *true* if a real blockage of that vehicle was in
+force at some time during the detector window preceding it, otherwise it is a *false
+alarm*.  The latency of an injected fault is the time from its injection to the first
+detection of that vehicle at or after it (while the fault lasts, plus one window);
+a fault is *missed* if there is none and the vehicle was farther than the detector's
+threshold from its goal when the fault began (a vehicle stopped at its goal is not
+blocked, by design).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+import pandas as pd
+
+if TYPE_CHECKING:
+    from desim.world import World
+
+__all__ = ["detection_outcomes", "run_outcomes"]
+
+
+def detection_outcomes(
+    events: pd.DataFrame, window: float, duration: float
+) -> dict[str, object]:
+    """Latencies, false alarms and misses from a run's events (see module docstring).
+
+    ``window`` is the detector's look-back, (N + 1) * period seconds.
+    """
+    ev = events
+    inj = ev[(ev["kind"] == "fault_injected") & ev["detail"].isin(["navigation", "stuck"])]
+    clr = ev[(ev["kind"] == "fault_cleared") & ev["detail"].isin(["navigation", "stuck"])]
+    det = ev[ev["kind"] == "fault_detected"]
+    blocks: list[tuple[int, float, float, bool]] = []  # vehicle, start, end, reachable
+    for row in inj.itertuples(index=False):
+        later = clr[(clr["vehicle"] == row.vehicle) & (clr["t"] >= row.t)]
+        end = float(later["t"].min()) if len(later) else math.inf
+        blocks.append((int(row.vehicle), float(row.t), end, True))
+    latencies: list[float] = []
+    missed = 0
+    for vehicle, start, end, _ in blocks:
+        d = det[(det["vehicle"] == vehicle) & (det["t"] >= start) & (det["t"] <= end + window)]
+        if len(d):
+            latencies.append(float(d["t"].min()) - start)
+        else:
+            latencies.append(math.nan)
+            if end - start > window and start + window < duration:
+                missed += 1
+    false_alarms = 0
+    for row in det.itertuples(index=False):
+        t, v = float(row.t), int(row.vehicle)
+        real = any(b[0] == v and b[1] <= t and b[2] >= t - window for b in blocks)
+        trapped = isinstance(row.detail, str) and "stalled=True" in row.detail
+        if not (real or trapped):
+            false_alarms += 1
+    finite = [x for x in latencies if not math.isnan(x)]
+    return {
+        "faults_injected": len(blocks),
+        "detection_latencies": latencies,
+        "detection_latency_mean": float(np.mean(finite)) if finite else math.nan,
+        "detection_latency_max": float(np.max(finite)) if finite else math.nan,
+        "detections": len(det),
+        "false_alarms": false_alarms,
+        "missed_detections": missed,
+    }
+
+
+def run_outcomes(world: World, events: pd.DataFrame, messages: pd.DataFrame) -> dict[str, object]:
+    """Every derived figure of the `runs` row that is not identity or cost."""
+    cfg = world.sc.detector
+    out = detection_outcomes(events, (cfg.window + 1) * cfg.period, world.sc.timing.duration)
+    fates = messages["fate"].value_counts() if len(messages) else pd.Series(dtype=int)
+    for fate in ("delivered", "dropped_loss", "dropped_partition", "dropped_range",
+                 "duplicated", "undeliverable"):
+        out[f"messages_{fate}"] = int(fates.get(fate, 0))
+    out["messages_sent"] = int(len(messages))
+    return out

@@ -1,0 +1,164 @@
+"""Trace recording: events, timeseries and detector samples of one run, and its digest.
+
+Rows are appended to plain lists during the run (cheap) and turned into pandas DataFrames
+with fixed column orders and dtypes at the end (DESIGN section 5), so every run of every
+scenario has the same schema and Parquet shards of a sweep concatenate.
+
+The *event digest* is a SHA-256 over the events table in a canonical text form (floats
+as ``float.hex``) plus the final positions, so "same scenario and seed give the same event
+stream bit for bit" is one string comparison, and replay can point at the first
+diverging event.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+__all__ = [
+    "DETECTOR_COLUMNS",
+    "EVENT_COLUMNS",
+    "TIMESERIES_COLUMNS",
+    "Recorder",
+    "event_digest",
+    "event_lines",
+]
+
+EVENT_COLUMNS: dict[str, str] = {
+    "run_id": "int64",
+    "seq": "int64",
+    "t": "float64",
+    "vehicle": "int64",
+    "kind": "string",
+    "role": "string",
+    "from_state": "string",
+    "to_state": "string",
+    "trigger": "string",
+    "episode": "Int64",
+    "peer": "Int64",
+    "detail": "string",
+}
+TIMESERIES_COLUMNS: dict[str, str] = {
+    "run_id": "int64",
+    "t": "float64",
+    "vehicle": "int64",
+    "x": "float64",
+    "y": "float64",
+    "heading": "float64",
+    "goal_x": "float64",
+    "goal_y": "float64",
+    "cost_share": "float64",
+    "cost": "float64",
+    "state": "string",
+}
+DETECTOR_COLUMNS: dict[str, str] = {
+    "run_id": "int64",
+    "t": "float64",
+    "vehicle": "int64",
+    "distance": "float64",
+    "k": "Int64",
+    "p_value": "float64",
+    "faulty": "bool",
+}
+
+
+def _frame(rows: list[tuple], columns: dict[str, str]) -> pd.DataFrame:
+    df = pd.DataFrame.from_records(rows, columns=list(columns))
+    return df.astype(columns)
+
+
+@dataclass
+class Recorder:
+    """Append-only buffers of one run's records."""
+
+    run_id: int = 0
+    events: list[tuple] = field(default_factory=list)
+    timeseries: list[tuple] = field(default_factory=list)
+    detector: list[tuple] = field(default_factory=list)
+    record_timeseries: bool = True
+    record_detector: bool = True
+
+    def event(
+        self,
+        t: float,
+        vehicle: int,
+        kind: str,
+        *,
+        role: str | None = None,
+        from_state: str | None = None,
+        to_state: str | None = None,
+        trigger: str | None = None,
+        episode: int | None = None,
+        peer: int | None = None,
+        detail: str | None = None,
+    ) -> None:
+        self.events.append(
+            (
+                self.run_id,
+                len(self.events),
+                float(t),
+                int(vehicle),
+                kind,
+                role,
+                from_state,
+                to_state,
+                trigger,
+                episode,
+                peer,
+                detail,
+            )
+        )
+
+    def sample(self, rows: Iterable[tuple]) -> None:
+        if self.record_timeseries:
+            self.timeseries.extend(rows)
+
+    def detector_sample(
+        self, t: float, vehicle: int, distance: float, k: int | None, p: float | None, faulty: bool
+    ) -> None:
+        if self.record_detector:
+            self.detector.append(
+                (self.run_id, float(t), int(vehicle), float(distance), k,
+                 math.nan if p is None else float(p), bool(faulty))
+            )
+
+    def frames(self) -> dict[str, pd.DataFrame]:
+        return {
+            "events": _frame(self.events, EVENT_COLUMNS),
+            "timeseries": _frame(self.timeseries, TIMESERIES_COLUMNS),
+            "detector": _frame(self.detector, DETECTOR_COLUMNS),
+        }
+
+
+def _canon(value: Any) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    if isinstance(value, float | np.floating):
+        return float(value).hex()
+    return str(value)
+
+
+def event_lines(events: pd.DataFrame) -> list[str]:
+    """Canonical one-line form of each event (used by the digest and by replay diffs)."""
+    cols = [c for c in EVENT_COLUMNS if c != "run_id"]
+    out = []
+    for row in events[cols].itertuples(index=False, name=None):
+        out.append("|".join(_canon(v if not pd.isna(v) else None) for v in row))
+    return out
+
+
+def event_digest(events: pd.DataFrame, final_positions: np.ndarray) -> str:
+    """SHA-256 of the canonical event lines and the final positions (hex string)."""
+    h = hashlib.sha256()
+    for line in event_lines(events):
+        h.update(line.encode())
+        h.update(b"\n")
+    for x in np.asarray(final_positions, dtype=float).ravel():
+        h.update(float(x).hex().encode())
+    return h.hexdigest()

@@ -1,0 +1,147 @@
+"""Vehicle dynamics: single integrator and unicycle tracking piecewise-linear plans.
+
+Seed Section VI: the planner produces a piecewise-linear approximation of the -∇η flow
+(the path of :func:`desim.navigation.flow_path`), and a low-level controller follows it.
+Two models:
+
+* ``single_integrator``: ṗ = u, ||u|| <= v_max, u points at the plan's next vertex; the
+  distance budget of a step is carried across vertices so speed is exact along the path.
+* ``unicycle``: (ẋ, ẏ, θ̇) = (v cos θ, v sin θ, ω), |v| <= v_max, |ω| <= ω_max, with the
+  classic feedback linearization of the point p + ℓ(cos θ, sin θ) ahead of the axle: the
+  point's velocity u is assigned and (v, ω) = [[cos θ, sin θ], [-sin θ/ℓ, cos θ/ℓ]] u.
+
+The dynamics of different vehicles are decoupled given their plans (avoidance lives in
+the planner), so one vectorized step of the whole fleet is exactly the same as one step
+per vehicle; it is what makes 1000-vehicle runs affordable.  Pure numpy, no SimPy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["Plans", "clamp_to_region", "step_single_integrator", "step_unicycle"]
+
+
+class Plans:
+    """The current plan (polyline) of every vehicle and the vertex it is heading for.
+
+    ``target[i]`` is the vertex vehicle ``i`` heads for; ``active[i]`` is False when the
+    plan is exhausted (the vehicle is at its goal).
+    """
+
+    def __init__(self, n: int) -> None:
+        self.paths: list[np.ndarray] = [np.zeros((0, 2)) for _ in range(n)]
+        self.index = np.zeros(n, dtype=np.int64)
+        self.target = np.zeros((n, 2))
+        self.active = np.zeros(n, dtype=bool)
+
+    def set(self, i: int, path: np.ndarray) -> None:
+        """Replace vehicle ``i``'s plan; ``path[0]`` is where it was planned from."""
+        self.paths[i] = path
+        if len(path) < 2:
+            self.active[i] = False
+            return
+        self.index[i] = 1
+        self.target[i] = path[1]
+        self.active[i] = True
+
+    def advance(self, i: int) -> bool:
+        """Move vehicle ``i`` to its next vertex; False when the plan is exhausted."""
+        k = int(self.index[i]) + 1
+        path = self.paths[i]
+        if k >= len(path):
+            self.active[i] = False
+            return False
+        self.index[i] = k
+        self.target[i] = path[k]
+        return True
+
+
+def step_single_integrator(
+    pos: np.ndarray, plans: Plans, moving: np.ndarray, v_max: float, dt: float
+) -> None:
+    """Advance every moving vehicle by ``v_max * dt`` along its plan (in place).
+
+    pos : (n, 2) positions, updated in place.  moving : (n,) bool mask.
+    """
+    idx = np.flatnonzero(moving & plans.active)
+    if idx.size == 0:
+        return
+    budget = v_max * dt
+    delta = plans.target[idx] - pos[idx]
+    dist = np.sqrt(np.einsum("ij,ij->i", delta, delta))
+    far = dist > budget
+    f = idx[far]
+    if f.size:
+        pos[f] += delta[far] * (budget / dist[far])[:, None]
+    # Vehicles reaching their vertex: carry the remaining budget along the polyline.
+    for i, left in zip(idx[~far].tolist(), (budget - dist[~far]).tolist(), strict=True):
+        pos[i] = plans.target[i]
+        while left > 0.0 and plans.advance(i):
+            d = plans.target[i] - pos[i]
+            L = float(np.hypot(d[0], d[1]))
+            if L > left:
+                pos[i] += d * (left / L)
+                break
+            pos[i] = plans.target[i]
+            left -= L
+
+
+def step_unicycle(
+    pos: np.ndarray,
+    heading: np.ndarray,
+    plans: Plans,
+    moving: np.ndarray,
+    v_max: float,
+    w_max: float,
+    ell: float,
+    dt: float,
+) -> None:
+    """One feedback-linearized unicycle step toward each plan's vertex (in place).
+
+    The controlled point q = p + ℓ(cos θ, sin θ) is driven at speed v_max toward the
+    target vertex (slowing within one step of it); the vertex is passed once q is within
+    ``2 ℓ`` of it, so the body tracks the polyline with an error of order ℓ.
+    pos : (n, 2), heading : (n,), both updated in place.
+    """
+    idx = np.flatnonzero(moving & plans.active)
+    if idx.size == 0:
+        return
+    c, s = np.cos(heading[idx]), np.sin(heading[idx])
+    q = pos[idx] + ell * np.stack([c, s], axis=1)
+    # Pass vertices the controlled point has reached (few per step; Python loop is fine).
+    err = plans.target[idx] - q
+    near = np.einsum("ij,ij->i", err, err) < (2 * ell) ** 2
+    for i in idx[near].tolist():
+        plans.advance(i)
+    err = plans.target[idx] - q
+    dist = np.sqrt(np.einsum("ij,ij->i", err, err))
+    speed = np.minimum(v_max, dist / dt)
+    u = err * (speed / np.maximum(dist, 1e-12))[:, None]
+    v = c * u[:, 0] + s * u[:, 1]
+    w = (-s * u[:, 0] + c * u[:, 1]) / ell
+    v = np.clip(v, -v_max, v_max)
+    w = np.clip(w, -w_max, w_max)
+    heading[idx] = heading[idx] + w * dt
+    pos[idx, 0] += v * np.cos(heading[idx]) * dt
+    pos[idx, 1] += v * np.sin(heading[idx]) * dt
+
+
+def clamp_to_region(pos: np.ndarray, normals: np.ndarray, offsets: np.ndarray) -> None:
+    """Project points outside a convex region back onto it (in place).
+
+    The region is ``{q : normals @ q <= offsets}`` (m half-planes).  Vehicles never leave Q
+    (DESIGN 3.2); the planner keeps plans inside, this only removes numerical overshoot,
+    by repeated projection on violated half-planes (exact for one violated edge, and a
+    few passes converge at corners).
+    """
+    for _ in range(4):
+        viol = pos @ normals.T - offsets  # (n, m)
+        bad = viol > 0
+        if not bad.any():
+            return
+        rows, cols = np.nonzero(bad)
+        for r, c in zip(rows.tolist(), cols.tolist(), strict=True):
+            excess = normals[c] @ pos[r] - offsets[c]
+            if excess > 0:
+                pos[r] -= excess * normals[c]

@@ -1,0 +1,272 @@
+"""The simulated world of one run: fleet state, knowledge, sensing, and fault schedule.
+
+A :class:`World` owns the SimPy environment, the true state of every vehicle, the random
+streams and the recorder.  It offers the *operations* the per-vehicle SimPy processes of
+:mod:`desim.agents` carry out (sense and replan, sample the detector, move the fleet,
+apply a fault); it starts no process itself.  Geometry, navigation and the detector are
+pure functions/objects called from here.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import simpy
+
+from desim.config import Scenario
+from desim.detector import DetectorSample, SignTestDetector
+from desim.geometry import Tessellation, tessellate, voronoi_cell
+from desim.navigation import FlowPath, flow_path, project_goal
+from desim.recording import Recorder
+from desim.rng import Streams
+from desim.vehicles import Plans, clamp_to_region, step_single_integrator, step_unicycle
+
+__all__ = ["GOAL_EVENT_DISTANCE", "World", "initial_positions"]
+
+#: A goal change is recorded as an event when the goal moved this far since the last one
+#: (region units); recording every sensing tick would drown the events table.
+GOAL_EVENT_DISTANCE = 0.02
+
+
+def _halfplanes(region: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Outward unit normals (m, 2) and offsets (m,) of a CCW convex polygon."""
+    edges = np.roll(region, -1, axis=0) - region
+    normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)
+    normals /= np.linalg.norm(normals, axis=1)[:, None]
+    return normals, np.einsum("ij,ij->i", normals, region)
+
+
+def initial_positions(scenario: Scenario, rng: np.random.Generator) -> np.ndarray:
+    """Initial positions (n, 2): the given ones, or seeded rejection sampling.
+
+    Random placement keeps ``fleet.margin`` from the boundary, clear of static obstacles,
+    and at least four body radii (or 0.01) between vehicles.
+    """
+    fleet = scenario.fleet
+    if fleet.placement == "given":
+        return np.asarray(fleet.positions, dtype=float).copy()
+    region = scenario.region.array()
+    normals, offsets = _halfplanes(region)
+    lo, hi = region.min(axis=0), region.max(axis=0)
+    n = fleet.size
+    sep = max(4 * fleet.radius, 0.01)
+    centres = np.array([o.center for o in scenario.obstacles], float).reshape(-1, 2)
+    radii = np.array([o.radius for o in scenario.obstacles], float)
+    pts: list[np.ndarray] = []
+    tries = 0
+    while len(pts) < n:
+        tries += 1
+        if tries > 200 * n + 1000:
+            raise ValueError(
+                f"fleet.count={n}: could not place that many vehicles in the region "
+                f"with margin {fleet.margin} and separation {sep}"
+            )
+        q = rng.uniform(lo, hi)
+        if np.any(normals @ q - offsets > -fleet.margin):
+            continue
+        if len(radii) and np.any(np.hypot(*(centres - q).T) <= radii + fleet.radius + 1e-9):
+            continue
+        if pts and np.min(np.hypot(*(np.asarray(pts) - q).T)) < sep:
+            continue
+        pts.append(q)
+    return np.asarray(pts)
+
+
+class World:
+    """True state and operations of one run (see module docstring)."""
+
+    def __init__(self, scenario: Scenario, streams: Streams, run_id: int = 0) -> None:
+        self.sc = scenario
+        self.env = simpy.Environment()
+        self.streams = streams
+        self.run_id = run_id
+        self.n = n = scenario.fleet.size
+        self.region = scenario.region.array()
+        self.normals, self.offsets = _halfplanes(self.region)
+        self.density = scenario.density.build()
+        self.obst_c = np.array([o.center for o in scenario.obstacles], float).reshape(-1, 2)
+        self.obst_r = np.array([o.radius for o in scenario.obstacles], float)
+        init = streams.get("initial")
+        self.pos = initial_positions(scenario, init)
+        headings = init.uniform(-np.pi, np.pi, size=n)  # drawn always: stable streams
+        self.heading = (
+            np.asarray(scenario.fleet.headings, float)
+            if scenario.fleet.headings is not None
+            else headings
+        )
+        self.goal = self.pos.copy()  # coverage goal p*_i (centroid, projected)
+        self.target = self.pos.copy()  # what the planner heads for (goal or waypoint)
+        self.alive = np.ones(n, dtype=bool)  # False during a total failure
+        self.nav_ok = np.ones(n, dtype=bool)  # False during a navigation/stuck fault
+        self.fault_kind: list[str | None] = [None] * n
+        self.waypoint: list[np.ndarray | None] = [None] * n
+        self.stalled = np.zeros(n, dtype=bool)  # planner found a trap (p~* != p*)
+        self.path_length = np.zeros(n)
+        self.plans = Plans(n)
+        self.version = 0  # bumped at every motion step; keys the shared tessellation
+        self._tess: tuple[int, Tessellation] | None = None
+        self._last_goal_event = np.full((n, 2), np.nan)
+        rec = scenario.recording
+        self.rec = Recorder(
+            run_id=run_id, record_timeseries=rec.timeseries, record_detector=rec.detector
+        )
+        self.detectors = [SignTestDetector(scenario.detector) for _ in range(n)]
+        self.detector_samples: list[DetectorSample | None] = [None] * n
+        self.protocol_state: list[str] = ["-"] * n
+        # Beacon knowledge: last heard position and time of each peer, per vehicle.
+        self.heard_pos = np.repeat(self.pos[None, :, :], n, axis=0) if n <= 2000 else None
+        self.heard_t = np.full((n, n), -np.inf) if n <= 2000 else None
+        self.listeners: list = []  # callbacks (vehicle, change) for detector changes
+
+    # ----------------------------------------------------------------- knowledge
+    def measure(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (n, 2) as vehicle ``i`` knows them, and the mask (n,) of known peers.
+
+        ``oracle``: the seed's camera system, every live vehicle's true position (dead
+        vehicles are ignored by their peers), plus Gaussian noise from vehicle i's own
+        stream.  ``beacons``: the last position heard from each peer within the beacon
+        timeout; i's own position is measured directly.
+        """
+        sensing = self.sc.sensing
+        if sensing.knowledge == "oracle":
+            known = self.alive.copy()
+            P = self.pos
+            if sensing.noise_sigma > 0:
+                rng = self.streams.get("vehicle", i)
+                P = P + sensing.noise_sigma * rng.standard_normal(P.shape)
+                self._clamp(P)
+        else:
+            assert self.heard_t is not None and self.heard_pos is not None
+            known = self.env.now - self.heard_t[i] <= sensing.beacon_timeout
+            P = self.heard_pos[i].copy()
+            P[i] = self.pos[i]
+            if sensing.noise_sigma > 0:
+                rng = self.streams.get("vehicle", i)
+                P[i] = P[i] + sensing.noise_sigma * rng.standard_normal(2)
+                self._clamp(P[i : i + 1])
+        known[i] = True
+        return P, known
+
+    def _clamp(self, P: np.ndarray) -> None:
+        clamp_to_region(P, self.normals, self.offsets)
+
+    def tessellation(self) -> Tessellation:
+        """Cells, centroids and costs of the true positions of live vehicles (cached)."""
+        if self._tess is None or self._tess[0] != self.version:
+            active = np.flatnonzero(self.alive)
+            self._tess = (self.version, tessellate(self.pos, self.region, self.density, active))
+        return self._tess[1]
+
+    def centroid_of(self, i: int, P: np.ndarray, known: np.ndarray) -> np.ndarray:
+        """Centroid of V_i as vehicle i computes it from its knowledge (seed II.C)."""
+        if P is self.pos and np.array_equal(known, self.alive | (np.arange(self.n) == i)):
+            if self.alive[i]:
+                return self.tessellation().centroid[i]
+        cell = voronoi_cell(P, i, self.region, np.flatnonzero(known))
+        mass, first, _ = self.density.moments(cell)
+        return np.asarray(first, float) / mass if mass > 0 else P[i].copy()
+
+    def obstacles_for(self, i: int, P: np.ndarray, known: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Obstacle discs for vehicle i's planner: other known vehicles and static discs.
+
+        Radii are *effective* radii (sum of body radii; disc radius plus body radius) so
+        the planner works on the vehicle's centre.
+        """
+        r = self.sc.fleet.radius
+        others = known.copy()
+        others[i] = False
+        centres = np.concatenate([P[others], self.obst_c])
+        radii = np.concatenate([np.full(int(others.sum()), 2 * r), self.obst_r + r])
+        return centres, radii
+
+    # ------------------------------------------------------------------ sensing
+    def sense(self, i: int) -> FlowPath:
+        """Sensing tick of vehicle i: measure, compute goal p*_i, replan (seed II.C-D)."""
+        P, known = self.measure(i)
+        centroid = self.centroid_of(i, P, known)
+        r = self.sc.fleet.radius
+        goal = project_goal(centroid, self.obst_c, self.obst_r + r) if len(self.obst_r) else centroid
+        self.goal[i] = goal
+        wp = self.waypoint[i]
+        target = goal if wp is None else wp
+        self.target[i] = target
+        centres, radii = self.obstacles_for(i, P, known)
+        path = flow_path(P[i], target, centres, radii, self.sc.navigation, self.region)
+        self.stalled[i] = path.stalled
+        self.path_length[i] = path.length
+        self.plans.set(i, path.points)
+        last = self._last_goal_event[i]
+        if not np.all(np.isfinite(last)) or np.hypot(*(goal - last)) > GOAL_EVENT_DISTANCE:
+            self._last_goal_event[i] = goal
+            self.rec.event(
+                self.env.now, i, "goal_changed", detail=f"{goal[0]:.4f},{goal[1]:.4f}"
+            )
+        return path
+
+    def detector_sample(self, i: int, path: FlowPath, P_i: np.ndarray) -> DetectorSample:
+        """One sign-test sample (seed V.B) from the latest plan of vehicle i."""
+        cfg = self.sc.detector
+        if cfg.distance == "path":
+            distance = path.length
+        else:
+            distance = float(np.hypot(*(self.target[i] - P_i)))
+        s = self.detectors[i].update(self.env.now, distance)
+        self.detector_samples[i] = s
+        self.rec.detector_sample(self.env.now, i, distance, s.k, s.p_value, s.faulty)
+        if s.changed is not None:
+            self.rec.event(
+                self.env.now,
+                i,
+                s.changed,
+                detail=f"p={s.p_value:.4g},distance={distance:.4f},stalled={bool(path.stalled)}",
+            )
+            for fn in self.listeners:
+                fn(i, s.changed)
+        return s
+
+    # ------------------------------------------------------------------- motion
+    def move(self, dt: float) -> None:
+        """Advance the whole fleet by one motion step (vectorized; module vehicles)."""
+        moving = self.alive & self.nav_ok
+        fleet = self.sc.fleet
+        if fleet.model == "single_integrator":
+            step_single_integrator(self.pos, self.plans, moving, fleet.max_speed, dt)
+        else:
+            step_unicycle(
+                self.pos, self.heading, self.plans, moving, fleet.max_speed,
+                fleet.max_turn_rate, fleet.lookahead, dt,
+            )
+        self._clamp(self.pos)
+        self.version += 1
+
+    # ------------------------------------------------------------------- faults
+    def apply_fault(self, i: int, kind: str, start: bool) -> None:
+        """Inject (start=True) or clear a fault of vehicle i (seed VI.A, DESIGN 3.6)."""
+        if kind == "total":
+            self.alive[i] = not start
+        else:
+            self.nav_ok[i] = not start
+        self.fault_kind[i] = kind if start else None
+        self.rec.event(self.env.now, i, "fault_injected" if start else "fault_cleared", detail=kind)
+
+    # ---------------------------------------------------------------- recording
+    def record_sample(self) -> None:
+        """One timeseries row per vehicle: pose, goal, cost share, total cost, state."""
+        tess = self.tessellation()
+        t = float(self.env.now)
+        total = float(tess.total_cost)
+        rid = self.run_id
+        rows = [
+            (
+                rid, t, i, float(self.pos[i, 0]), float(self.pos[i, 1]), float(self.heading[i]),
+                float(self.goal[i, 0]), float(self.goal[i, 1]),
+                float(tess.cost[i]) if self.alive[i] else float("nan"), total,
+                self.state_label(i),
+            )
+            for i in range(self.n)
+        ]
+        self.rec.sample(rows)
+
+    def state_label(self, i: int) -> str:
+        if not self.alive[i]:
+            return "dead"
+        return self.protocol_state[i]
