@@ -1,1 +1,10 @@
-"""desim."""
+"""desim: a discrete-event simulator for fault-tolerant Voronoi coverage control.
+
+Public API: :func:`simulate` runs a :class:`Scenario` and returns a :class:`RunResult`
+holding the run's tables (DESIGN section 5) in memory.
+"""
+
+from desim.config import Scenario
+from desim.engine import RunResult, simulate
+
+__all__ = ["RunResult", "Scenario", "simulate"]

@@ -1,1 +1,8 @@
-"""scenarios."""
+"""scenarios: typed scenario specs (TOML in, validated), built-ins, datasets and the CLI.
+
+Public API: :func:`load` a built-in name or TOML path into a :class:`desim.config.Scenario`.
+"""
+
+from scenarios.loader import ScenarioError, builtin_names, load
+
+__all__ = ["ScenarioError", "builtin_names", "load"]

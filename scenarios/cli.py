@@ -1,0 +1,166 @@
+"""The ``desim`` command line (DESIGN 5b).
+
+Exit status: 0 success; 1 a check found violations or a replay diverged; 2 bad input
+(a one-line message on stderr naming the field and the value; nothing written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["main"]
+
+EXIT_OK, EXIT_FOUND, EXIT_BAD_INPUT = 0, 1, 2
+
+
+class BadInput(Exception):
+    """Raised by a command for bad input; printed as one line, exit status 2."""
+
+
+def _scenario(args: argparse.Namespace):
+    from scenarios.loader import ScenarioError, load
+
+    try:
+        return load(args.scenario, args.set or [], seed=args.seed)
+    except ScenarioError as exc:
+        raise BadInput(str(exc)) from None
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from desim.engine import simulate
+    from scenarios.dataset import clean_temporaries, write_json, write_shard
+
+    scenario = _scenario(args)
+    out = Path(args.out) if args.out else Path("out") / scenario.name
+    if out.exists() and not out.is_dir():
+        raise BadInput(f"--out {str(out)!r}: exists and is not a directory")
+    result = simulate(scenario, baseline=not args.no_baseline)
+    clean_temporaries(out)
+    write_shard(out, "run-000000", result.tables())
+    write_json(out / "scenario.json", scenario.model_dump(mode="json"))
+    run = result.run
+    print(f"scenario {scenario.name}: {result.final_positions.shape[0]} vehicles, "
+          f"{scenario.timing.duration:g} s simulated in {run['wall_s']:.2f} s wall")
+    print(f"cost: initial {run['initial_cost']:.6f}  final {run['final_cost']:.6f}"
+          + (f"  no-help baseline {run['no_help_final_cost']:.6f}"
+             if np.isfinite(run.get("no_help_final_cost", np.nan)) and run["help"] else ""))
+    ts = result.timeseries
+    if len(ts):
+        last = ts[ts["t"] == ts["t"].max()]
+        dist = np.hypot(last["goal_x"] - last["x"], last["goal_y"] - last["y"])
+        print("goal distance per vehicle: "
+              + "  ".join(f"{v}:{d:.4f}" for v, d in zip(last["vehicle"], dist, strict=True)))
+    if run.get("faults_injected"):
+        lat = ", ".join("never" if not np.isfinite(x) else f"{x:.2f} s"
+                        for x in run["detection_latencies"])
+        print(f"faults injected {run['faults_injected']}: detection latency {lat}; "
+              f"false alarms {run['false_alarms']}")
+    if "episodes_started" in run:
+        print(f"help episodes: started {run['episodes_started']}, "
+              f"succeeded {run['episodes_succeeded']}")
+    print(f"tables written to {out}/")
+    if args.plot:
+        from analysis.plots import plot_run
+
+        png = out / f"{scenario.name}.png"
+        plot_run(scenario, result.tables(), png)
+        print(f"figure written to {png}")
+    return EXIT_OK
+
+
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    from scenarios.loader import builtin_names, load
+
+    for name in builtin_names():
+        sc = load(name)
+        print(f"{name:14s} {sc.fleet.size:4d} vehicles  {sc.description}")
+    return EXIT_OK
+
+
+def cmd_protocol_diagram(args: argparse.Namespace) -> int:
+    from protocol.diagram import render
+
+    print(render(args.variant, args.format))
+    return EXIT_OK
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    from protocol.checker import explore
+
+    report = explore(
+        args.variant, helpers=args.helpers, loss=args.loss, duplication=args.duplication,
+        max_states=args.max_states,
+    )
+    print(report.summary())
+    return EXIT_FOUND if (report.violations or report.deadlocks) else EXIT_OK
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="desim", description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("run", help="simulate one scenario and write its tables")
+    r.add_argument("scenario", help="built-in name (see `desim scenarios`) or TOML path")
+    r.add_argument("--out", help="output directory (default out/<scenario name>)")
+    r.add_argument("--seed", type=_nonneg_int, help="override the scenario's seed")
+    r.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a field, e.g. --set network.loss=0.1 (repeatable)")
+    r.add_argument("--plot", action="store_true", help="also write a PNG figure")
+    r.add_argument("--no-baseline", action="store_true",
+                   help="skip the no-help baseline run of the same seed")
+    r.set_defaults(fn=cmd_run)
+
+    s = sub.add_parser("scenarios", help="list the built-in scenarios")
+    s.set_defaults(fn=cmd_scenarios)
+
+    d = sub.add_parser("protocol-diagram", help="print the help FSM drawn from its table")
+    d.add_argument("--variant", choices=["paper", "hardened"], default="paper")
+    d.add_argument("--format", choices=["mermaid", "dot"], default="mermaid")
+    d.set_defaults(fn=cmd_protocol_diagram)
+
+    c = sub.add_parser("check", help="exhaustively explore the help FSM's interleavings")
+    c.add_argument("--variant", choices=["paper", "hardened"], default="paper")
+    c.add_argument("--helpers", type=_pos_int, default=2)
+    c.add_argument("--loss", action="store_true")
+    c.add_argument("--duplication", action="store_true")
+    c.add_argument("--max-states", type=_pos_int, default=2_000_000)
+    c.set_defaults(fn=cmd_check)
+    return p
+
+
+def _nonneg_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
+    return v
+
+
+def _pos_int(text: str) -> int:
+    v = _nonneg_int(text)
+    if v == 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return v
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        return int(args.fn(args))
+    except BadInput as exc:
+        print(f"desim {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("desim: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
