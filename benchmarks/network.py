@@ -13,7 +13,11 @@ the same run, and the script prints medians and ratios against ``bare put/get``:
 - ``channel + get``: :meth:`Channel.send`, consumer ``yield inbox.get()``;
 - ``channel + receive``: :meth:`Channel.send`, consumer ``yield from receive(...)``
   (the path the agents use; target: within 2x of ``bare put/get``);
-- ``channel lossy+dup``: as above with loss 0.1 and duplication 0.1.
+- ``channel lossy+dup``: as above with loss 0.1 and duplication 0.1;
+- ``channel, plain inbox``: as ``channel + receive`` but the inbox is a plain Store, so
+  ``receive`` arms one Timeout per call instead of the inbox's reusable timer;
+- ``broadcast n=10 range``: broadcasts among 10 vehicles (range 0.6, 5% loss and
+  duplication), ten readers; cost per record.
 
 A second table compares the two ways of scheduling a delivery: one ``env.timeout`` with
 a callback (what the channel does) against one process per message.
@@ -82,11 +86,18 @@ def bare_condition(messages: int) -> float:
     return _run(setup, messages)
 
 
-def channel(messages: int, use_receive: bool, config: NetworkConfig | None = None) -> float:
+def channel(
+    messages: int,
+    use_receive: bool,
+    config: NetworkConfig | None = None,
+    plain_inbox: bool = False,
+) -> float:
     cfg = config or NetworkConfig()
 
     def setup(env: simpy.Environment) -> None:
         ch = Channel(env, cfg, np.random.default_rng(0), 2)
+        if plain_inbox:  # a plain Store: receive() falls back to one Timeout per call
+            ch.inboxes = [simpy.Store(env) for _ in range(2)]
         inbox = ch.inboxes[1]
 
         def producer():
@@ -106,6 +117,33 @@ def channel(messages: int, use_receive: bool, config: NetworkConfig | None = Non
 
         env.process(producer())
         env.process(consumer_receive() if use_receive else consumer_get())
+
+    return _run(setup, messages)
+
+
+def broadcast(messages: int, n: int = 10) -> float:
+    """Per *record*: broadcasts among 10 vehicles with a range, every inbox read."""
+    cfg = NetworkConfig(range=0.6, duplication=0.05, loss=0.05)
+    pos = np.random.default_rng(1).random((n, 2))
+
+    def setup(env: simpy.Environment) -> None:
+        ch = Channel(env, cfg, np.random.default_rng(0), n, positions=lambda: pos)
+        rounds = messages // (n - 1)
+
+        def producer():
+            for k in range(rounds):
+                ch.broadcast(k % n, k)
+                yield env.timeout(DT)
+
+        def consumer(i: int):
+            while True:
+                msg = yield from receive(env, ch.inboxes[i], WAIT)
+                if msg is None and env.now > rounds * DT + 1.0:
+                    return
+
+        env.process(producer())
+        for i in range(n):
+            env.process(consumer(i))
 
     return _run(setup, messages)
 
@@ -165,6 +203,8 @@ def main() -> None:
             "channel + get": lambda: channel(m, False),
             "channel + receive": lambda: channel(m, True),
             "channel lossy+dup": lambda: channel(m, True, lossy),
+            "channel, plain inbox": lambda: channel(m, True, plain_inbox=True),
+            "broadcast n=10 range": lambda: broadcast(m),
         },
         args.repeats,
     )
