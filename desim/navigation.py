@@ -134,6 +134,13 @@ def _point(x: object, name: str) -> np.ndarray:
     return a
 
 
+def _points(x: object) -> tuple[np.ndarray, bool]:
+    a = np.asarray(x, dtype=float)
+    if a.shape[-1:] != (2,) or a.ndim > 2 or not np.isfinite(a).all():
+        raise ValueError(f"q must be finite with shape (2,) or (m, 2), got shape {a.shape}")
+    return a.reshape(-1, 2), a.ndim == 1
+
+
 def _obstacles(centres: object, radii: object) -> tuple[np.ndarray, np.ndarray]:
     c = np.asarray(centres, dtype=float)
     r = np.asarray(radii, dtype=float)
@@ -214,11 +221,7 @@ def eta(q, goal, centres, radii, k: float, d: float) -> float | np.ndarray:
     float or ndarray, shape (m,)
         Values in [0, 1]; 0 at the goal, 1 at (and inside) contact.
     """
-    qa = np.asarray(q, dtype=float)
-    single = qa.ndim == 1
-    qa = qa.reshape(-1, 2)
-    if not np.isfinite(qa).all():
-        raise ValueError("q must be finite")
+    qa, single = _points(q)
     g = _point(goal, "goal")
     c, rho = _obstacles(centres, radii)
     _shape(k, d)
@@ -238,11 +241,7 @@ def eta_gradient(q, goal, centres, radii, k: float, d: float) -> np.ndarray:
     ndarray, shape (2,) or (m, 2)
         Zero at the goal and inside obstacles (where η is clamped to 1).
     """
-    qa = np.asarray(q, dtype=float)
-    single = qa.ndim == 1
-    qa = qa.reshape(-1, 2)
-    if not np.isfinite(qa).all():
-        raise ValueError("q must be finite")
+    qa, single = _points(q)
     g = _point(goal, "goal")
     c, rho = _obstacles(centres, radii)
     _shape(k, d)
@@ -272,7 +271,8 @@ def _tuples(c: np.ndarray, rho: np.ndarray, d: float) -> list[tuple[float, float
 def _field(qx, qy, gx, gy, obs, kinv, d, d2, lam):
     """Bracket G = β∇γ - (γ/k)∇β at one point (pure Python: faster for few obstacles).
 
-    Returns (Gx, Gy, critical, in_zone, colliding).
+    Returns (Gx, Gy, critical, in_zone, colliding, level) where level = β / γ^k orders
+    points like -η (η^k = 1 / (1 + β/γ^k)) without the fractional power.
     """
     ex = qx - gx
     ey = qy - gy
@@ -310,7 +310,9 @@ def _field(qx, qy, gx, gy, obs, kinv, d, d2, lam):
     gyv = ay - cyv
     g2 = gxv * gxv + gyv * gyv
     critical = g2 <= _CRIT_EPS2 * (ax * ax + ay * ay + cxv * cxv + cyv * cyv) or g2 == 0.0
-    return gxv, gyv, critical, in_zone, colliding
+    gk = gamma ** (1.0 / kinv)
+    level = beta / gk if gk > 0.0 else math.inf  # gk may underflow next to the goal
+    return gxv, gyv, critical, in_zone, colliding, level
 
 
 def descent_direction(q, goal, centres, radii, k: float, d: float) -> np.ndarray:
@@ -326,7 +328,7 @@ def descent_direction(q, goal, centres, radii, k: float, d: float) -> np.ndarray
     c, rho = _obstacles(centres, radii)
     _shape(k, d)
     obs = _tuples(c, rho, d)
-    gxv, gyv, critical, _, _ = _field(qx, qy, gx, gy, obs, 1.0 / k, d, d * d, (1 + d**4) / d**4)
+    gxv, gyv, critical, _, _, _ = _field(qx, qy, gx, gy, obs, 1.0 / k, d, d * d, (1 + d**4) / d**4)
     if critical:
         return np.zeros(2)
     n = math.hypot(gxv, gyv)
@@ -362,30 +364,33 @@ def project_goal(goal, centres, radii) -> np.ndarray:
 # ---------------------------------------------------------------- flow path
 
 
-def _project(poly, x, y):
-    """Nearest point of the convex CCW polygon to (x, y) (identity inside)."""
-    inside = True
-    n = len(poly)
-    for i in range(n):
-        ax, ay = poly[i]
-        bx, by = poly[(i + 1) % n]
-        if (bx - ax) * (y - ay) - (by - ay) * (x - ax) < 0.0:
-            inside = False
-            break
-    if inside:
-        return x, y
-    best = (math.inf, x, y)
-    for i in range(n):
-        ax, ay = poly[i]
-        bx, by = poly[(i + 1) % n]
+def _edges(poly: list[tuple[float, float]]) -> list[tuple[float, ...]]:
+    """Edges of a CCW polygon as (ax, ay, ex, ey, 1/|e|², -ey, ex, offset) tuples, so that
+    "inside" is n·p <= offset for every edge's outward normal n = (ey, -ex)."""
+    out = []
+    for i, (ax, ay) in enumerate(poly):
+        bx, by = poly[(i + 1) % len(poly)]
         ex, ey = bx - ax, by - ay
-        t = ((x - ax) * ex + (y - ay) * ey) / (ex * ex + ey * ey)
+        out.append((ax, ay, ex, ey, 1.0 / (ex * ex + ey * ey), ey, -ex, ey * ax - ex * ay))
+    return out
+
+
+def _project(edges, x, y):
+    """Nearest point of the convex polygon to (x, y) (identity inside)."""
+    for e in edges:
+        if e[5] * x + e[6] * y > e[7]:
+            break
+    else:
+        return x, y
+    best, px, py = math.inf, x, y
+    for ax, ay, ex, ey, inv, _, _, _ in edges:
+        t = ((x - ax) * ex + (y - ay) * ey) * inv
         t = 0.0 if t < 0.0 else 1.0 if t > 1.0 else t
-        px, py = ax + t * ex, ay + t * ey
-        dd = (px - x) ** 2 + (py - y) ** 2
-        if dd < best[0]:
-            best = (dd, px, py)
-    return best[1], best[2]
+        cx, cy = ax + t * ex, ay + t * ey
+        dd = (cx - x) ** 2 + (cy - y) ** 2
+        if dd < best:
+            best, px, py = dd, cx, cy
+    return px, py
 
 
 def _first_entry(qx, qy, gx, gy, obs, pad):
@@ -493,7 +498,7 @@ def flow_path(start, goal, centres, radii, config: NavigationConfig, region=None
     h_min = min(h_max, tol) * 1e-2
     obs_all = _tuples(c, rho, d)
     local = _Local(c, rho, obs_all, d, max(4.0 * h_max, 0.25 * d))
-    poly = _polygon(region) if region is not None else None
+    poly = _edges(_polygon(region)) if region is not None else None
 
     pts = [(sx, sy)]
     length = 0.0
@@ -550,7 +555,7 @@ def flow_path(start, goal, centres, radii, config: NavigationConfig, region=None
     budget = 2 * config.max_steps + 64  # rejections are bounded by accepts + log2 halvings
     many = local.many
     obs = local.at(qx, qy)
-    fx, fy, crit, in_zone, _ = _field(qx, qy, gx, gy, obs, kinv, d, d2, lam)
+    fx, fy, crit, in_zone, _, lvl = _field(qx, qy, gx, gy, obs, kinv, d, d2, lam)
     while budget > 0:
         budget -= 1
         dg = math.hypot(gx - qx, gy - qy)
@@ -568,7 +573,7 @@ def flow_path(start, goal, centres, radii, config: NavigationConfig, region=None
                 qx, qy = qx + t * (gx - qx), qy + t * (gy - qy)
                 move(qx, qy)
                 obs = local.at(qx, qy)
-                fx, fy, crit, in_zone, _ = _field(qx, qy, gx, gy, obs, kinv, d, d2, lam)
+                fx, fy, crit, in_zone, _, lvl = _field(qx, qy, gx, gy, obs, kinv, d, d2, lam)
                 continue
         if crit:
             return done(True, steps)
@@ -577,23 +582,29 @@ def flow_path(start, goal, centres, radii, config: NavigationConfig, region=None
         # Heun: Euler trial point, then the trapezoid average of the two unit directions.
         n1 = math.hypot(fx, fy)
         u1x, u1y = -fx / n1, -fy / n1
-        ax, ay = qx + h * u1x, qy + h * u1y  # not projected: η is defined beyond Q
-        f2x, f2y, crit2, _, col2 = _field(ax, ay, gx, gy, obs, kinv, d, d2, lam)
+        ax, ay = qx + h * u1x, qy + h * u1y
+        if poly is not None:  # keeps the projected step a descent step along an edge
+            ax, ay = _project(poly, ax, ay)
+        f2x, f2y, crit2, _, col2, _ = _field(ax, ay, gx, gy, obs, kinv, d, d2, lam)
         if not (crit2 or col2) and f2x * fx + f2y * fy > 0.0:  # no critical point within h
             n2 = math.hypot(f2x, f2y)
             bx, by = qx + 0.5 * h * (u1x - f2x / n2), qy + 0.5 * h * (u1y - f2y / n2)
             if poly is not None:
                 bx, by = _project(poly, bx, by)
             obs_b = local.at(bx, by) if many else obs
-            fbx, fby, critb, zone_b, colb = _field(bx, by, gx, gy, obs_b, kinv, d, d2, lam)
-            if not colb and fbx * fx + fby * fy > _COS_TURN * n1 * math.hypot(fbx, fby):
+            fbx, fby, critb, zone_b, colb, lvl_b = _field(bx, by, gx, gy, obs_b, kinv, d, d2, lam)
+            if (
+                not colb
+                and lvl_b > lvl  # η decreased: progress (fails when pinned on the boundary)
+                and fbx * fx + fby * fy > _COS_TURN * n1 * math.hypot(fbx, fby)
+            ):
                 step_len = math.hypot(bx - qx, by - qy)
                 if step_len < 0.5 * h_min:  # pinned against the region boundary
                     return done(True, steps)
                 length += step_len
                 pts.append((bx, by))
                 qx, qy, obs = bx, by, obs_b
-                fx, fy, crit, in_zone = fbx, fby, critb, zone_b
+                fx, fy, crit, in_zone, lvl = fbx, fby, critb, zone_b, lvl_b
                 steps += 1
                 if h < h_max:
                     h = min(h_max, 2.0 * h)
