@@ -321,9 +321,7 @@ def test_max_steps_bounds_the_work():
 def test_length_to_goal_adds_the_remainder_of_a_stalled_path():
     goal = np.array([0.8, 0.5])
     trapped = flow_path([0.2, 0.47], goal, WALL_C, WALL_R, CFG)
-    assert trapped.length_to_goal == pytest.approx(
-        trapped.length + np.hypot(*(trapped.end - goal))
-    )
+    assert trapped.length_to_goal == pytest.approx(trapped.length + np.hypot(*(trapped.end - goal)))
     ok = flow_path([0.2, 0.3], goal, NONE_C, NONE_R, CFG)
     assert ok.length_to_goal == ok.length
 
