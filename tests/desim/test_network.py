@@ -144,7 +144,7 @@ LATENCIES = [
 ]
 
 
-@pytest.mark.parametrize(("latency", "expected"), LATENCIES, ids=lambda x: getattr(x, "kind", ""))
+@pytest.mark.parametrize(("latency", "expected"), LATENCIES, ids=[c.kind for c, _ in LATENCIES])
 def test_latency_distribution_matches_config(latency, expected):
     env, ch = make(NetworkConfig(latency=latency), seed=1)
     pump(env, ch, [(0.05 * k, 0, 1) for k in range(3000)])
@@ -155,7 +155,7 @@ def test_latency_distribution_matches_config(latency, expected):
     assert stats.kstest(d * 0.9, expected.cdf).pvalue < 1e-3
 
 
-@pytest.mark.parametrize(("latency", "expected"), LATENCIES, ids=lambda x: getattr(x, "kind", ""))
+@pytest.mark.parametrize(("latency", "expected"), LATENCIES, ids=[c.kind for c, _ in LATENCIES])
 def test_sample_latency_matches_config(latency, expected):
     d = sample_latency(latency, np.random.default_rng(2), 3000)
     assert d.shape == (3000,) and (d >= 0).all()
@@ -414,7 +414,7 @@ def test_every_record_has_exactly_one_fate(case):
 
     env.process(proc())
     for until in (1.5, None):  # mid-run (some in flight) and settled
-        env.run(until=until) if until is None or until > env.now else None
+        env.run(until=until)
         s = ch.statistics()
         recs = ch.records()
         assert sum(s.fates().values()) == s.records == len(recs) == s.sent + s.copies
