@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 from fractions import Fraction
 
@@ -58,7 +59,7 @@ def test_pvalue_is_low_for_few_decreases_the_seeds_printed_complement_is_not():
 
 @pytest.mark.parametrize(("k", "n"), [(-1, 5), (6, 5), (1.5, 5), (0, 0), (0, 2.0), (0, True)])
 def test_pvalue_rejects_bad_arguments(k, n):
-    with pytest.raises(ValueError, match="k|n"):
+    with pytest.raises(ValueError, match=r"^(k|n) must"):
         sign_test_pvalue(k, n)
 
 
@@ -76,7 +77,7 @@ def test_count_decreases_with_and_without_deadband():
     delta=st.floats(0, 2, allow_nan=False),
 )
 def test_count_decreases_matches_a_loop(d, delta):
-    expected = sum(1 for a, b in zip(d, d[1:], strict=False) if b < a - delta)
+    expected = sum(1 for a, b in itertools.pairwise(d) if b < a - delta)
     assert count_decreases(d, delta) == expected
 
 
