@@ -26,9 +26,12 @@ parametrisation, so the integrated parameter *is* the path length S_i of Section
   ``config.step``.  A step is rejected and h halved when the direction reverses over
   the trial step (a critical point lies within h), turns by more than 20° over the
   step (a sharp bend near a saddle), or a point is in collision; h doubles back after
-  an accepted step.  Global error O(h²) (halving h divides the error by ~4); at the
-  default h = 0.01 the length is within 5e-3 (relative) of a h = 2e-5 reference on
-  the tested paths, ~1e-3 typically (tests/desim/test_navigation.py);
+  an accepted step, and a step must decrease η (no progress: h halves).  Global error
+  O(h²): halving h divides it by ~4.  At the default h = 0.01, over 144 random
+  converged paths with 2 obstacles in range, the length error against an h = 5e-5
+  reference had median 3e-4 and maximum 3.8e-3 (absolute, region units: ≈ 40 h²),
+  relative median 5e-4, maximum 1.3e-2 (the worst relative cases are short paths
+  hugging an obstacle).  tests/desim/test_navigation.py checks |error| <= 40 h²;
 * stop at the goal (snapped to when within one step and not behind an obstacle), at a
   stall (h < h_min = min(step, goal_tolerance)/100: a critical point ≠ goal within
   h_min, the seed's p̃*_i ≠ p*_i), or after ``max_steps`` accepted steps.
@@ -129,7 +132,7 @@ class FlowPath:
 
 def _point(x: object, name: str) -> np.ndarray:
     a = np.asarray(x, dtype=float)
-    if a.shape != (2,) or not np.isfinite(a).all():
+    if a.shape != (2,) or not (math.isfinite(a[0]) and math.isfinite(a[1])):
         raise ValueError(f"{name} must be a finite point of shape (2,), got {x!r}")
     return a
 
@@ -375,6 +378,20 @@ def _edges(poly: list[tuple[float, float]]) -> list[tuple[float, ...]]:
     return out
 
 
+_last_region: tuple[bytes, list[tuple[float, ...]]] = (b"", [])
+
+
+def _region_edges(region: object) -> list[tuple[float, ...]]:
+    """Validated edges of the region; the engine passes the same Q on every call, so the
+    last one is remembered (keyed by its bytes, so a mutated array is re-validated)."""
+    global _last_region
+    a = np.ascontiguousarray(region, dtype=float)
+    key = repr(a.shape).encode() + a.tobytes()
+    if key != _last_region[0] or not key:
+        _last_region = (key, _edges(_polygon(region)))
+    return _last_region[1]
+
+
 def _project(edges, x, y):
     """Nearest point of the convex polygon to (x, y) (identity inside)."""
     for e in edges:
@@ -498,7 +515,7 @@ def flow_path(start, goal, centres, radii, config: NavigationConfig, region=None
     h_min = min(h_max, tol) * 1e-2
     obs_all = _tuples(c, rho, d)
     local = _Local(c, rho, obs_all, d, max(4.0 * h_max, 0.25 * d))
-    poly = _edges(_polygon(region)) if region is not None else None
+    poly = _region_edges(region) if region is not None else None
 
     pts = [(sx, sy)]
     length = 0.0

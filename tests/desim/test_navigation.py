@@ -230,23 +230,25 @@ ACCURACY_CASES = [
     ([0.2, 0.5], [0.8, 0.5], [[0.5, 0.55]], [0.1]),
     ([0.15, 0.2], [0.85, 0.75], [[0.4, 0.4], [0.65, 0.6]], [0.07, 0.07]),
     ([0.9, 0.5], [0.6, 0.5], [[0.5, 0.5]], [0.1]),  # goal on the obstacle boundary
+    # a short path hugging an obstacle: the worst relative error seen in the benchmark
+    ([0.2797, 0.3178], [0.3012, 0.2845], [[0.1852, 0.2461], [0.4769, 0.4787]], [0.1, 0.1]),
 ]
 
 
 @pytest.mark.parametrize(("start", "goal", "c", "r"), ACCURACY_CASES)
 def test_length_matches_a_fine_step_reference(start, goal, c, r):
-    """Stated accuracy: relative error < 5e-3 at the default step, O(h²) convergence."""
+    """Stated accuracy (module docstring): |error| <= 40 h², O(h²) convergence."""
     c, r = np.array(c), np.array(r)
-    ref = flow_path(start, goal, c, r, fine(CFG, 2e-5))
+    ref = flow_path(start, goal, c, r, fine(CFG, 2e-5), SQUARE)
     assert ref.converged
     errors = []
     for step in (0.01, 0.0025):
-        path = flow_path(start, goal, c, r, fine(CFG, step))
+        path = flow_path(start, goal, c, r, fine(CFG, step), SQUARE)
         assert path.converged
-        errors.append(abs(path.length - ref.length) / ref.length)
-    assert errors[0] < 5e-3
+        errors.append(abs(path.length - ref.length))
+        assert errors[-1] <= 40 * step**2
     # 4x smaller step: an O(h²) method gains ~16x; demand a clear 4x (or be at roundoff)
-    assert errors[1] < max(errors[0] / 4, 1e-6)
+    assert errors[1] < max(errors[0] / 4, 1e-7)
 
 
 def test_trap_between_touching_obstacles_is_reported_as_stalled_at_a_local_minimum():
