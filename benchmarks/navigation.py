@@ -12,7 +12,10 @@ flow_path cases (unit square region, default NavigationConfig: k = 2, d = 0.15, 
 Baseline: a naive fixed-step Euler integrator of the same flow with the vectorised
 numpy ``eta_gradient`` at every step (no jump, no pre-filter), same step, same stopping
 rule (within one step of the goal, or max_steps).  Each configuration is timed
-``--repeats`` times; the figure is the median per call over all configurations.  For the
+``--repeats`` times; the figure is the median per call over all configurations.
+``ratio`` is naive median / ours median; ``conv.`` is the median per-configuration
+ratio over the paths that converge (the naive loop has no stall test, so in traps it
+runs to max_steps and inflates ``ratio``).  For the
 in-range case both methods' length error against a fine-step reference is printed too.
 
 Detector: median per update (batches of 1000 samples) of :class:`SignTestDetector`
@@ -96,7 +99,10 @@ def bench_flow(args, rng) -> None:
         ("100 obstacles", 100, 0.02, None),
     ]
     print(f"flow_path: median µs per call over {args.configs} configurations x {args.repeats}")
-    print(f"{'case':22s} {'ours':>9s} {'naive':>9s} {'ratio':>7s} {'steps':>6s} {'stalled':>8s}")
+    print(
+        f"{'case':22s} {'ours':>9s} {'naive':>9s} {'ratio':>7s} {'conv.':>7s}"
+        f" {'steps':>6s} {'stalled':>8s}"
+    )
     for name, n_obs, rho, want in rows:
         cases = make_cases(n_obs, rho, args.configs, rng, want)
         ours = time_calls(
@@ -107,9 +113,20 @@ def bench_flow(args, rng) -> None:
         m_ours, m_base = statistics.median(ours) * 1e6, statistics.median(base) * 1e6
         steps = statistics.median(p.steps for p in paths)
         stalled = sum(p.stalled for p in paths) / len(paths)
+        # The naive loop has no stall test (it oscillates until max_steps in a trap), so
+        # also compare on converged paths only.
+        conv = [i for i, p in enumerate(paths) if p.converged]
+        r_conv = (
+            statistics.median(
+                base[i] / statistics.median(ours[i * args.repeats : (i + 1) * args.repeats])
+                for i in conv
+            )
+            if conv
+            else float("nan")
+        )
         print(
-            f"{name:22s} {m_ours:9.1f} {m_base:9.1f} {m_base / m_ours:6.1f}x {steps:6.0f}"
-            f" {stalled:8.0%}"
+            f"{name:22s} {m_ours:9.1f} {m_base:9.1f} {m_base / m_ours:6.1f}x {r_conv:6.1f}x"
+            f" {steps:6.0f} {stalled:8.0%}"
         )
         if want == "in":
             accuracy(cases[: args.accuracy])

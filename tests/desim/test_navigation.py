@@ -152,6 +152,8 @@ def test_descent_direction_is_unit_negative_gradient():
         u = descent_direction(q, goal, c, r, K, D)
         np.testing.assert_allclose(u, -g / np.hypot(*g), atol=1e-9)
     np.testing.assert_array_equal(descent_direction(goal, goal, c, r, K, D), [0.0, 0.0])
+    inside = np.array([0.52, 0.5])  # η is clamped to 1 there: no direction
+    np.testing.assert_array_equal(descent_direction(inside, goal, c, r, K, D), [0.0, 0.0])
 
 
 @pytest.mark.parametrize(
@@ -205,6 +207,12 @@ def test_straight_line_without_obstacles_is_exact_and_one_jump():
     np.testing.assert_array_equal(path.end, [0.8, 0.3])
     with pytest.raises(ValueError):
         path.points[0, 0] = 1.0  # read-only
+
+
+def test_start_at_the_goal_is_a_converged_empty_path():
+    path = flow_path([0.4, 0.4], [0.4, 0.4], [[0.5, 0.5]], [0.05], CFG)
+    assert path.converged and not path.stalled and path.length == 0.0
+    assert path.points.shape == (1, 2)
 
 
 def test_obstacles_out_of_range_of_the_segment_do_not_bend_it():
