@@ -15,11 +15,11 @@ from typing import TYPE_CHECKING
 import matplotlib
 
 matplotlib.use("Agg")  # files only: no display on CI machines
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
 
-from desim.geometry import voronoi_cells  # noqa: E402
+from desim.geometry import voronoi_cells
 
 if TYPE_CHECKING:
     from desim.config import Scenario
@@ -30,7 +30,9 @@ __all__ = ["controller_state", "plot_run"]
 def controller_state(events: pd.DataFrame, vehicle: int, times: np.ndarray) -> np.ndarray:
     """1 where vehicle's low-level controller is enabled, 0 during injected faults."""
     state = np.ones_like(times, dtype=float)
-    ev = events[(events["vehicle"] == vehicle) & events["kind"].isin(["fault_injected", "fault_cleared"])]
+    ev = events[
+        (events["vehicle"] == vehicle) & events["kind"].isin(["fault_injected", "fault_cleared"])
+    ]
     for row in ev.sort_values("seq").itertuples(index=False):
         state[times >= row.t] = 0.0 if row.kind == "fault_injected" else 1.0
     return state
@@ -43,8 +45,14 @@ def _draw_region(ax, scenario: Scenario) -> None:
         dens = scenario.density.build()
         xs, ys = np.meshgrid(np.linspace(lo[0], hi[0], 120), np.linspace(lo[1], hi[1], 120))
         z = np.asarray(dens(np.stack([xs.ravel(), ys.ravel()], axis=1))).reshape(xs.shape)
-        ax.imshow(z, origin="lower", extent=(lo[0], hi[0], lo[1], hi[1]), cmap="Greys",
-                  alpha=0.5, aspect="auto")
+        ax.imshow(
+            z,
+            origin="lower",
+            extent=(lo[0], hi[0], lo[1], hi[1]),
+            cmap="Greys",
+            alpha=0.5,
+            aspect="auto",
+        )
     closed = np.vstack([region, region[:1]])
     ax.plot(closed[:, 0], closed[:, 1], color="black", lw=1.2)
     for ob in scenario.obstacles:
@@ -78,8 +86,14 @@ def plot_run(scenario: Scenario, tables: dict[str, pd.DataFrame], path: str | Pa
             col = colours(int(v) % 10)
             ax.plot(g["x"], g["y"], color=col, lw=1.4, alpha=0.9)
             ax.plot(g["x"].iloc[0], g["y"].iloc[0], "o", mfc="none", mec=col, ms=9)
-            ax.plot(g["x"].iloc[-1], g["y"].iloc[-1], "o", color=col, ms=9,
-                    label=f"vehicle {v}" + (" (dead)" if g["state"].iloc[-1] == "dead" else ""))
+            ax.plot(
+                g["x"].iloc[-1],
+                g["y"].iloc[-1],
+                "o",
+                color=col,
+                ms=9,
+                label=f"vehicle {v}" + (" (dead)" if g["state"].iloc[-1] == "dead" else ""),
+            )
             ax.plot(g["goal_x"].iloc[-1], g["goal_y"].iloc[-1], "*", color=col, ms=12, mec="k")
     ax.set_title(f"{scenario.name}: trajectories, final cells (lines), centroids (stars)")
     ax.set_xlabel("x (region units)")
@@ -91,8 +105,9 @@ def plot_run(scenario: Scenario, tables: dict[str, pd.DataFrame], path: str | Pa
         cost = ts.groupby("t")["cost"].first()
         axc.plot(cost.index, cost.to_numpy(), color="black", label="total cost J (eq. 2)")
     for row in events[events["kind"].isin(["fault_injected", "fault_detected"])].itertuples():
-        axc.axvline(row.t, color="tab:red" if row.kind == "fault_injected" else "tab:orange",
-                    ls=":", lw=1)
+        axc.axvline(
+            row.t, color="tab:red" if row.kind == "fault_injected" else "tab:orange", ls=":", lw=1
+        )
     axc.set_xlabel("time (s)")
     axc.set_ylabel("coverage cost J")
     axc.set_title("total cost over time (red: fault injected, orange: detected)")
@@ -105,8 +120,14 @@ def plot_run(scenario: Scenario, tables: dict[str, pd.DataFrame], path: str | Pa
             g = g.sort_values("t")
             col = colours(int(v) % 10)
             axp.plot(g["t"], g["p_value"], color=col, lw=1.4, label=f"p-value, vehicle {v}")
-            axp.plot(g["t"], controller_state(events, int(v), g["t"].to_numpy()), color=col,
-                     ls="--", lw=1, label=f"controller enabled, vehicle {v}")
+            axp.plot(
+                g["t"],
+                controller_state(events, int(v), g["t"].to_numpy()),
+                color=col,
+                ls="--",
+                lw=1,
+                label=f"controller enabled, vehicle {v}",
+            )
         axp.axhline(alpha, color="tab:red", lw=1, label=f"α = {alpha:g}")
         axp.set_ylim(-0.05, 1.05)
         axp.legend(fontsize=7, loc="lower right", ncol=2)

@@ -16,7 +16,13 @@ import simpy
 
 from desim.world import World
 
-__all__ = ["beacon_process", "fault_process", "motion_process", "sampler_process", "sensing_process"]
+__all__ = [
+    "beacon_process",
+    "fault_process",
+    "motion_process",
+    "sampler_process",
+    "sensing_process",
+]
 
 Proc = Generator[simpy.Event, object, None]
 
@@ -74,7 +80,7 @@ def fault_process(env: simpy.Environment, world: World) -> Proc:
 
 def beacon_process(env: simpy.Environment, world: World, i: int, phase: float) -> Proc:
     """Broadcast vehicle i's position every beacon period (knowledge mode ``beacons``)."""
-    from desim.network import Beacon
+    from desim.radio import Beacon
 
     period = world.sc.sensing.beacon_period
     if phase > 0:

@@ -19,7 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from desim.detector import DetectorConfig
 from desim.navigation import NavigationConfig
 from desim.network import NetworkConfig
-from protocol import ProtocolConfig
+from protocol.config import ProtocolConfig
 
 __all__ = [
     "DensityConfig",
@@ -126,8 +126,10 @@ class FleetConfig(_Frozen):
 
     @property
     def size(self) -> int:
-        return len(self.positions) if self.placement == "given" and self.positions else int(
-            self.count or 0
+        return (
+            len(self.positions)
+            if self.placement == "given" and self.positions
+            else int(self.count or 0)
         )
 
 

@@ -73,7 +73,7 @@ def build_world(
     for i in range(world.n):
         env.process(agents.sensing_process(env, world, i, float(ph[i])))
     if world.channel is not None:
-        from desim.protocol_agent import start_radio
+        from desim.radio import start_radio
 
         start_radio(env, world, ph, help_enabled=help_enabled and scenario.help)
     env.process(agents.motion_process(env, world))
@@ -150,7 +150,20 @@ def simulate(
     )
 
 
-def _empty_messages(run_id: int) -> pd.DataFrame:
-    from desim.network import MESSAGE_COLUMNS
+#: The `messages` table's columns (as written by ``Channel.records_frame``).
+MESSAGE_COLUMNS = {
+    "run_id": "int64",
+    "message_id": "int64",
+    "copy": "int8",
+    "episode": "Int64",
+    "kind": "string",
+    "src": "int32",
+    "dst": "int32",
+    "t_send": "float64",
+    "t_deliver": "Float64",
+    "fate": "string",
+}
 
+
+def _empty_messages(run_id: int) -> pd.DataFrame:
     return pd.DataFrame({c: pd.Series(dtype=t) for c, t in MESSAGE_COLUMNS.items()})

@@ -26,9 +26,7 @@ if TYPE_CHECKING:
 __all__ = ["detection_outcomes", "run_outcomes"]
 
 
-def detection_outcomes(
-    events: pd.DataFrame, window: float, duration: float
-) -> dict[str, object]:
+def detection_outcomes(events: pd.DataFrame, window: float, duration: float) -> dict[str, object]:
     """Latencies, false alarms and misses from a run's events (see module docstring).
 
     ``window`` is the detector's look-back, (N + 1) * period seconds.
@@ -76,8 +74,14 @@ def run_outcomes(world: World, events: pd.DataFrame, messages: pd.DataFrame) -> 
     cfg = world.sc.detector
     out = detection_outcomes(events, (cfg.window + 1) * cfg.period, world.sc.timing.duration)
     fates = messages["fate"].value_counts() if len(messages) else pd.Series(dtype=int)
-    for fate in ("delivered", "dropped_loss", "dropped_partition", "dropped_range",
-                 "duplicated", "undeliverable"):
+    for fate in (
+        "delivered",
+        "dropped_loss",
+        "dropped_partition",
+        "dropped_range",
+        "duplicated",
+        "undeliverable",
+    ):
         out[f"messages_{fate}"] = int(fates.get(fate, 0))
-    out["messages_sent"] = int(len(messages))
+    out["messages_sent"] = len(messages)
     return out

@@ -124,8 +124,15 @@ class Recorder:
     ) -> None:
         if self.record_detector:
             self.detector.append(
-                (self.run_id, float(t), int(vehicle), float(distance), k,
-                 math.nan if p is None else float(p), bool(faulty))
+                (
+                    self.run_id,
+                    float(t),
+                    int(vehicle),
+                    float(distance),
+                    k,
+                    math.nan if p is None else float(p),
+                    bool(faulty),
+                )
             )
 
     def frames(self) -> dict[str, pd.DataFrame]:

@@ -38,8 +38,8 @@ def run_seed_sequence(seed: int, run_index: int | None = None) -> np.random.Seed
 class Streams:
     """Factory of the named generators of one run.
 
-    >>> s = Streams(np.random.SeedSequence(7))
-    >>> float(s.get("noise").random()) == float(Streams(np.random.SeedSequence(7)).get("noise").random())
+    >>> a = Streams(np.random.SeedSequence(7)).get("noise").random()
+    >>> a == Streams(np.random.SeedSequence(7)).get("noise").random()
     True
     """
 

@@ -115,7 +115,14 @@ class World:
         # Beacon knowledge: last heard position and time of each peer, per vehicle.
         self.heard_pos = np.repeat(self.pos[None, :, :], n, axis=0) if n <= 2000 else None
         self.heard_t = np.full((n, n), -np.inf) if n <= 2000 else None
-        self.listeners: list = []  # callbacks (vehicle, change) for detector changes
+        # Callbacks (vehicle, kind) for local events: "fault_detected",
+        # "recovery_detected" (detector) and "waypoint_reached" (planner).  The radio
+        # subscribes when the help protocol runs; the world itself knows no protocol.
+        self.listeners: list = []
+        self.waypoint_reported = np.zeros(n, dtype=bool)
+        self.channel = None  # desim.network.Channel when the run uses the network
+        self.monitor = None  # protocol invariant monitor, when enabled
+        self.drivers: list = []
 
     # ----------------------------------------------------------------- knowledge
     def measure(self, i: int) -> tuple[np.ndarray, np.ndarray]:
@@ -165,7 +172,9 @@ class World:
         mass, first, _ = self.density.moments(cell)
         return np.asarray(first, float) / mass if mass > 0 else P[i].copy()
 
-    def obstacles_for(self, i: int, P: np.ndarray, known: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def obstacles_for(
+        self, i: int, P: np.ndarray, known: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """Obstacle discs for vehicle i's planner: other known vehicles and static discs.
 
         Radii are *effective* radii (sum of body radii; disc radius plus body radius) so
@@ -184,7 +193,9 @@ class World:
         P, known = self.measure(i)
         centroid = self.centroid_of(i, P, known)
         r = self.sc.fleet.radius
-        goal = project_goal(centroid, self.obst_c, self.obst_r + r) if len(self.obst_r) else centroid
+        goal = (
+            project_goal(centroid, self.obst_c, self.obst_r + r) if len(self.obst_r) else centroid
+        )
         self.goal[i] = goal
         wp = self.waypoint[i]
         target = goal if wp is None else wp
@@ -194,19 +205,23 @@ class World:
         self.stalled[i] = path.stalled
         self.path_length[i] = path.length
         self.plans.set(i, path.points)
+        if wp is not None and not self.waypoint_reported[i]:
+            # The seed's proposed MovingToWaypoint exit: "near its goal" = within the
+            # detector's distance threshold (path length, as the detector measures it).
+            if path.length <= max(self.sc.detector.threshold, self.sc.navigation.goal_tolerance):
+                self.waypoint_reported[i] = True
+                self._notify(i, "waypoint_reached")
         last = self._last_goal_event[i]
         if not np.all(np.isfinite(last)) or np.hypot(*(goal - last)) > GOAL_EVENT_DISTANCE:
             self._last_goal_event[i] = goal
-            self.rec.event(
-                self.env.now, i, "goal_changed", detail=f"{goal[0]:.4f},{goal[1]:.4f}"
-            )
+            self.rec.event(self.env.now, i, "goal_changed", detail=f"{goal[0]:.4f},{goal[1]:.4f}")
         return path
 
     def detector_sample(self, i: int, path: FlowPath, P_i: np.ndarray) -> DetectorSample:
         """One sign-test sample (seed V.B) from the latest plan of vehicle i."""
         cfg = self.sc.detector
         if cfg.distance == "path":
-            distance = path.length
+            distance = path.length_to_goal  # S_i, plus the straight rest when trapped
         else:
             distance = float(np.hypot(*(self.target[i] - P_i)))
         s = self.detectors[i].update(self.env.now, distance)
@@ -219,9 +234,12 @@ class World:
                 s.changed,
                 detail=f"p={s.p_value:.4g},distance={distance:.4f},stalled={bool(path.stalled)}",
             )
-            for fn in self.listeners:
-                fn(i, s.changed)
+            self._notify(i, s.changed)
         return s
+
+    def _notify(self, i: int, kind: str) -> None:
+        for fn in self.listeners:
+            fn(i, kind)
 
     # ------------------------------------------------------------------- motion
     def move(self, dt: float) -> None:
@@ -232,8 +250,14 @@ class World:
             step_single_integrator(self.pos, self.plans, moving, fleet.max_speed, dt)
         else:
             step_unicycle(
-                self.pos, self.heading, self.plans, moving, fleet.max_speed,
-                fleet.max_turn_rate, fleet.lookahead, dt,
+                self.pos,
+                self.heading,
+                self.plans,
+                moving,
+                fleet.max_speed,
+                fleet.max_turn_rate,
+                fleet.lookahead,
+                dt,
             )
         self._clamp(self.pos)
         self.version += 1
@@ -257,9 +281,16 @@ class World:
         rid = self.run_id
         rows = [
             (
-                rid, t, i, float(self.pos[i, 0]), float(self.pos[i, 1]), float(self.heading[i]),
-                float(self.goal[i, 0]), float(self.goal[i, 1]),
-                float(tess.cost[i]) if self.alive[i] else float("nan"), total,
+                rid,
+                t,
+                i,
+                float(self.pos[i, 0]),
+                float(self.pos[i, 1]),
+                float(self.heading[i]),
+                float(self.goal[i, 0]),
+                float(self.goal[i, 1]),
+                float(tess.cost[i]) if self.alive[i] else float("nan"),
+                total,
                 self.state_label(i),
             )
             for i in range(self.n)

@@ -44,25 +44,39 @@ def cmd_run(args: argparse.Namespace) -> int:
     write_shard(out, "run-000000", result.tables())
     write_json(out / "scenario.json", scenario.model_dump(mode="json"))
     run = result.run
-    print(f"scenario {scenario.name}: {result.final_positions.shape[0]} vehicles, "
-          f"{scenario.timing.duration:g} s simulated in {run['wall_s']:.2f} s wall")
-    print(f"cost: initial {run['initial_cost']:.6f}  final {run['final_cost']:.6f}"
-          + (f"  no-help baseline {run['no_help_final_cost']:.6f}"
-             if np.isfinite(run.get("no_help_final_cost", np.nan)) and run["help"] else ""))
+    print(
+        f"scenario {scenario.name}: {result.final_positions.shape[0]} vehicles, "
+        f"{scenario.timing.duration:g} s simulated in {run['wall_s']:.2f} s wall"
+    )
+    print(
+        f"cost: initial {run['initial_cost']:.6f}  final {run['final_cost']:.6f}"
+        + (
+            f"  no-help baseline {run['no_help_final_cost']:.6f}"
+            if np.isfinite(run.get("no_help_final_cost", np.nan)) and run["help"]
+            else ""
+        )
+    )
     ts = result.timeseries
     if len(ts):
         last = ts[ts["t"] == ts["t"].max()]
         dist = np.hypot(last["goal_x"] - last["x"], last["goal_y"] - last["y"])
-        print("goal distance per vehicle: "
-              + "  ".join(f"{v}:{d:.4f}" for v, d in zip(last["vehicle"], dist, strict=True)))
+        print(
+            "goal distance per vehicle: "
+            + "  ".join(f"{v}:{d:.4f}" for v, d in zip(last["vehicle"], dist, strict=True))
+        )
     if run.get("faults_injected"):
-        lat = ", ".join("never" if not np.isfinite(x) else f"{x:.2f} s"
-                        for x in run["detection_latencies"])
-        print(f"faults injected {run['faults_injected']}: detection latency {lat}; "
-              f"false alarms {run['false_alarms']}")
+        lat = ", ".join(
+            "never" if not np.isfinite(x) else f"{x:.2f} s" for x in run["detection_latencies"]
+        )
+        print(
+            f"faults injected {run['faults_injected']}: detection latency {lat}; "
+            f"false alarms {run['false_alarms']}"
+        )
     if "episodes_started" in run:
-        print(f"help episodes: started {run['episodes_started']}, "
-              f"succeeded {run['episodes_succeeded']}")
+        print(
+            f"help episodes: started {run['episodes_started']}, "
+            f"succeeded {run['episodes_succeeded']}"
+        )
     print(f"tables written to {out}/")
     if args.plot:
         from analysis.plots import plot_run
@@ -93,7 +107,10 @@ def cmd_check(args: argparse.Namespace) -> int:
     from protocol.checker import explore
 
     report = explore(
-        args.variant, helpers=args.helpers, loss=args.loss, duplication=args.duplication,
+        args.variant,
+        helpers=args.helpers,
+        loss=args.loss,
+        duplication=args.duplication,
         max_states=args.max_states,
     )
     print(report.summary())
@@ -108,11 +125,16 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("scenario", help="built-in name (see `desim scenarios`) or TOML path")
     r.add_argument("--out", help="output directory (default out/<scenario name>)")
     r.add_argument("--seed", type=_nonneg_int, help="override the scenario's seed")
-    r.add_argument("--set", action="append", metavar="KEY=VALUE",
-                   help="override a field, e.g. --set network.loss=0.1 (repeatable)")
+    r.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a field, e.g. --set network.loss=0.1 (repeatable)",
+    )
     r.add_argument("--plot", action="store_true", help="also write a PNG figure")
-    r.add_argument("--no-baseline", action="store_true",
-                   help="skip the no-help baseline run of the same seed")
+    r.add_argument(
+        "--no-baseline", action="store_true", help="skip the no-help baseline run of the same seed"
+    )
     r.set_defaults(fn=cmd_run)
 
     s = sub.add_parser("scenarios", help="list the built-in scenarios")

@@ -65,7 +65,9 @@ def test_vehicle_outside_region(tmp_path: Path) -> None:
 
 
 def test_overrides_change_fields_and_list_items() -> None:
-    sc = load("paper-fig4", ["timing.duration=5", "faults.1.end=19.5", "fleet.model='single_integrator'"])
+    sc = load(
+        "paper-fig4", ["timing.duration=5", "faults.1.end=19.5", "fleet.model='single_integrator'"]
+    )
     assert sc.timing.duration == 5
     assert sc.faults[1].end == 19.5
     assert sc.fleet.model == "single_integrator"
@@ -99,7 +101,9 @@ def test_cli_bad_input_exits_2_and_writes_nothing(tmp_path: Path, capsys) -> Non
 def test_cli_bad_flag_exits_2() -> None:
     proc = subprocess.run(
         [sys.executable, "-m", "scenarios.cli", "run", "paper-fig1", "--seed", "-3"],
-        capture_output=True, text=True, check=False,
+        capture_output=True,
+        text=True,
+        check=False,
     )
     assert proc.returncode == 2
     assert "--seed" in proc.stderr

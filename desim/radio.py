@@ -1,0 +1,214 @@
+"""Each vehicle's radio process: beacons in, and the help protocol's driver.
+
+One SimPy process per vehicle reads its inbox with "a message or the next timer,
+whichever first" (:func:`desim.network.receive`, which cancels the pending get so a
+timeout never swallows the next message).  It
+
+* updates the vehicle's knowledge from position :class:`Beacon` s (DESIGN 3.6, issue 4);
+* feeds the pure help FSM (:mod:`protocol`) its events: protocol messages (with the
+  locally computed eq. (5) term attached), timer expiries, and the local events the
+  detector and the planner post into the same inbox (fault / recovery detected,
+  waypoint reached); and carries out the actions the FSM returns (send, broadcast,
+  start / cancel timer, set / clear waypoint).
+
+The FSM decides; this module only translates.  Cost terms follow the seed's locality
+(Section III, eq. (5) with ``local`` scope): a helper i computes J_ji (line 2) from
+{i, j} ∪ N_i, the requester j computes J_ij (line 1) from {i, j} ∪ N_j, each from its own
+measured positions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+import simpy
+
+import protocol as proto
+from desim.geometry import move_cost_line1, move_cost_line2, neighbours
+from desim.network import Envelope, receive
+
+if TYPE_CHECKING:
+    from desim.world import World
+
+__all__ = ["Beacon", "LocalEvent", "ProtocolDriver", "start_radio"]
+
+
+@dataclass(frozen=True)
+class Beacon:
+    """Position beacon broadcast every beacon period (knowledge mode ``beacons``)."""
+
+    src: int
+    x: float
+    y: float
+
+
+@dataclass(frozen=True)
+class LocalEvent:
+    """An endogenous event posted into the vehicle's own inbox (not sent on the channel)."""
+
+    event: object
+
+
+class ProtocolDriver:
+    """Feeds one vehicle's FSM and carries out its actions (no decisions here)."""
+
+    def __init__(self, world: World, i: int, enabled: bool) -> None:
+        self.world = world
+        self.i = i
+        self.enabled = enabled
+        self.config = world.sc.protocol
+        self.state = proto.initial_state(i, self.config)
+        self.timers: dict[str, tuple[float, object]] = {}  # name -> (deadline, token)
+        world.protocol_state[i] = self.state.role_state if enabled else "-"
+
+    # -------------------------------------------------------------- timers
+    def next_timeout(self) -> float | None:
+        if not self.timers:
+            return None
+        return max(0.0, min(d for d, _ in self.timers.values()) - self.world.env.now)
+
+    def fire_due(self) -> None:
+        now = self.world.env.now
+        due = sorted((d, name) for name, (d, _) in self.timers.items() if d <= now + 1e-12)
+        for _, name in due:
+            if name in self.timers:  # an earlier firing may have cancelled it
+                _, token = self.timers.pop(name)
+                self.feed(proto.TimerFired(name, token))
+
+    # -------------------------------------------------------------- events
+    def feed(self, event: object) -> None:
+        if not self.enabled:
+            return
+        w, i = self.world, self.i
+        self.state, actions, transitions = proto.step(self.state, event, self.config)
+        for tr in transitions:
+            w.rec.event(
+                w.env.now,
+                i,
+                "transition",
+                role=tr.role,
+                from_state=tr.from_state,
+                to_state=tr.to_state,
+                trigger=tr.trigger,
+                episode=tr.episode,
+                peer=getattr(tr, "peer", None),
+            )
+        w.protocol_state[i] = self.state.role_state
+        for action in actions:
+            self.carry_out(action)
+        if w.monitor is not None:
+            w.monitor.observe(w.env.now, i, event, actions, transitions, self.state)
+
+    def on_message(self, env: Envelope) -> None:
+        msg = env.payload
+        cost = None
+        if isinstance(msg, proto.Request) and msg.src != self.i:
+            cost = self.helper_term(msg.src, np.asarray(msg.p_star, float))
+        elif isinstance(msg, proto.Response):
+            cost = self.requester_term(msg.src, np.asarray(self.state_p_star(), float))
+        self.feed(proto.Received(msg, cost))
+
+    def state_p_star(self) -> tuple[float, float]:
+        p = getattr(self.state, "p_star", None)
+        if p is None:
+            return tuple(self.world.goal[self.i])  # type: ignore[return-value]
+        return p
+
+    # -------------------------------------------------------------- eq. (5)
+    def _known(self) -> tuple[np.ndarray, np.ndarray]:
+        P, known = self.world.measure(self.i)
+        return P, known
+
+    def helper_term(self, j: int, p_star: np.ndarray) -> float:
+        """J_ji (eq. 5, line 2), computed by helper i from {i, j} ∪ N_i."""
+        w, i = self.world, self.i
+        P, known = self._known()
+        if not known[j]:
+            known = known.copy()
+            known[j] = True
+        act = np.flatnonzero(known)
+        nb = neighbours(P, w.region, act)[i]
+        K = sorted({i, j, *nb})
+        return float(move_cost_line2(P, w.region, w.density, i, p_star, known=K))
+
+    def requester_term(self, helper: int, p_star: np.ndarray) -> float:
+        """J_ij (eq. 5, line 1), computed by requester j = self from {i, j} ∪ N_j."""
+        w, j = self.world, self.i
+        P, known = self._known()
+        if not known[helper]:
+            known = known.copy()
+            known[helper] = True
+        act = np.flatnonzero(known)
+        nb = neighbours(P, w.region, act)[j]
+        K = sorted({helper, j, *nb})
+        return float(move_cost_line1(P, w.region, w.density, helper, p_star, known=K))
+
+    # -------------------------------------------------------------- actions
+    def carry_out(self, action: object) -> None:
+        w, i = self.world, self.i
+        ch = w.channel
+        if isinstance(action, proto.Send):
+            msg = action.message
+            if isinstance(msg, proto.Request):
+                ch.broadcast(i, msg)
+            else:
+                ch.send(i, msg.dst, msg)
+        elif isinstance(action, proto.StartTimer):
+            self.timers[action.name] = (w.env.now + action.delay, action.token)
+        elif isinstance(action, proto.CancelTimer):
+            self.timers.pop(action.name, None)
+        elif isinstance(action, proto.SetWaypoint):
+            w.waypoint[i] = np.asarray(action.point, float)
+            w.waypoint_reported[i] = False
+        elif isinstance(action, proto.ClearWaypoint):
+            w.waypoint[i] = None
+        else:
+            raise TypeError(f"vehicle {i}: protocol action {action!r} is not understood")
+
+
+def radio_process(env: simpy.Environment, world: World, i: int, driver: ProtocolDriver):
+    """Vehicle i's inbox loop (see module docstring)."""
+    inbox = world.channel.inboxes[i]
+    while True:
+        item = yield from receive(env, inbox, driver.next_timeout())
+        if item is None:
+            driver.fire_due()
+            continue
+        payload = item.payload if isinstance(item, Envelope) else item
+        if isinstance(payload, LocalEvent):
+            driver.feed(payload.event)
+        elif isinstance(payload, Beacon):
+            if world.heard_t is not None:
+                world.heard_t[i, payload.src] = env.now
+                world.heard_pos[i, payload.src] = (payload.x, payload.y)
+        elif world.alive[i]:
+            driver.on_message(item)
+        driver.fire_due()
+
+
+def start_radio(
+    env: simpy.Environment, world: World, phases: np.ndarray, help_enabled: bool
+) -> None:
+    """Start each vehicle's radio (and beacon loop in ``beacons`` mode), in id order."""
+    from desim.agents import beacon_process
+
+    drivers = [ProtocolDriver(world, i, help_enabled) for i in range(world.n)]
+    world.drivers = drivers
+
+    def on_local(vehicle: int, kind: str) -> None:
+        if kind == "fault_detected":
+            ev: object = proto.FaultDetected(tuple(float(x) for x in world.target[vehicle]))
+        elif kind == "recovery_detected":
+            ev = proto.RecoveryDetected()
+        else:
+            ev = proto.WaypointReached()
+        world.channel.inboxes[vehicle].put(LocalEvent(ev))
+
+    if help_enabled:
+        world.listeners.append(on_local)
+    for i in range(world.n):
+        env.process(radio_process(env, world, i, drivers[i]))
+        if world.sc.sensing.knowledge == "beacons":
+            env.process(beacon_process(env, world, i, float(phases[i])))
