@@ -17,9 +17,14 @@ per vehicle; it is what makes 1000-vehicle runs affordable.  Pure numpy, no SimP
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-__all__ = ["Plans", "clamp_to_region", "step_single_integrator", "step_unicycle"]
+#: Plans shorter than this (region units) leave the vehicle at rest.
+REST = 1e-7
+
+__all__ = ["REST", "Plans", "clamp_to_region", "step_single_integrator", "step_unicycle"]
 
 
 class Plans:
@@ -38,7 +43,9 @@ class Plans:
     def set(self, i: int, path: np.ndarray) -> None:
         """Replace vehicle ``i``'s plan; ``path[0]`` is where it was planned from."""
         self.paths[i] = path
-        if len(path) < 2:
+        # A plan shorter than REST is "at the goal": not moving keeps positions (and so
+        # the shared tessellation) unchanged once the fleet has settled.
+        if len(path) < 2 or (len(path) == 2 and abs(path[1] - path[0]).max() < REST):
             self.active[i] = False
             return
         self.index[i] = 1
@@ -59,15 +66,23 @@ class Plans:
 
 def step_single_integrator(
     pos: np.ndarray, plans: Plans, moving: np.ndarray, v_max: float, dt: float
-) -> None:
+) -> bool:
     """Advance every moving vehicle by ``v_max * dt`` along its plan (in place).
 
+    Returns whether any vehicle moved.
+
     pos : (n, 2) positions, updated in place.  moving : (n,) bool mask.
+    Segments join points inside the convex region, so the motion never leaves it.
     """
     idx = np.flatnonzero(moving & plans.active)
     if idx.size == 0:
-        return
+        return False
     budget = v_max * dt
+    if idx.size <= _SMALL:
+        # Few vehicles: scalar Python beats numpy's per-call overhead (measured ~3x).
+        for i in idx.tolist():
+            _advance_scalar(pos, plans, i, budget)
+        return True
     delta = plans.target[idx] - pos[idx]
     dist = np.sqrt(np.einsum("ij,ij->i", delta, delta))
     far = dist > budget
@@ -75,16 +90,33 @@ def step_single_integrator(
     if f.size:
         pos[f] += delta[far] * (budget / dist[far])[:, None]
     # Vehicles reaching their vertex: carry the remaining budget along the polyline.
-    for i, left in zip(idx[~far].tolist(), (budget - dist[~far]).tolist(), strict=True):
-        pos[i] = plans.target[i]
-        while left > 0.0 and plans.advance(i):
-            d = plans.target[i] - pos[i]
-            L = float(np.hypot(d[0], d[1]))
-            if L > left:
-                pos[i] += d * (left / L)
-                break
-            pos[i] = plans.target[i]
-            left -= L
+    for i in idx[~far].tolist():
+        _advance_scalar(pos, plans, i, budget)
+    return True
+
+
+#: Fleet size below which the motion step uses scalar Python.
+_SMALL = 12
+
+
+def _advance_scalar(pos: np.ndarray, plans: Plans, i: int, left: float) -> None:
+    """Move vehicle i by distance ``left`` along its plan, across vertices."""
+    x, y = float(pos[i, 0]), float(pos[i, 1])
+    tx, ty = float(plans.target[i, 0]), float(plans.target[i, 1])
+    while True:
+        dx, dy = tx - x, ty - y
+        L = math.hypot(dx, dy)
+        if L > left:
+            x += dx * (left / L)
+            y += dy * (left / L)
+            break
+        x, y = tx, ty
+        left -= L
+        if left <= 0.0 or not plans.advance(i):
+            break
+        tx, ty = float(plans.target[i, 0]), float(plans.target[i, 1])
+    pos[i, 0] = x
+    pos[i, 1] = y
 
 
 def step_unicycle(
@@ -96,8 +128,10 @@ def step_unicycle(
     w_max: float,
     ell: float,
     dt: float,
-) -> None:
+) -> bool:
     """One feedback-linearized unicycle step toward each plan's vertex (in place).
+
+    Returns whether any vehicle moved.
 
     The controlled point q = p + ℓ(cos θ, sin θ) is driven at speed v_max toward the
     target vertex (slowing within one step of it); the vertex is passed once q is within
@@ -106,7 +140,7 @@ def step_unicycle(
     """
     idx = np.flatnonzero(moving & plans.active)
     if idx.size == 0:
-        return
+        return False
     c, s = np.cos(heading[idx]), np.sin(heading[idx])
     q = pos[idx] + ell * np.stack([c, s], axis=1)
     # Pass vertices the controlled point has reached (few per step; Python loop is fine).
@@ -125,6 +159,7 @@ def step_unicycle(
     heading[idx] = heading[idx] + w * dt
     pos[idx, 0] += v * np.cos(heading[idx]) * dt
     pos[idx, 1] += v * np.sin(heading[idx]) * dt
+    return True
 
 
 def clamp_to_region(pos: np.ndarray, normals: np.ndarray, offsets: np.ndarray) -> None:

@@ -102,6 +102,8 @@ class World:
         self.stalled = np.zeros(n, dtype=bool)  # planner found a trap (p~* != p*)
         self.path_length = np.zeros(n)
         self.plans = Plans(n)
+        self._plan_key: list[tuple | None] = [None] * n
+        self._last_path: list[FlowPath | None] = [None] * n
         self.version = 0  # bumped at every motion step; keys the shared tessellation
         self._tess: tuple[int, Tessellation] | None = None
         self._last_goal_event = np.full((n, 2), np.nan)
@@ -189,7 +191,23 @@ class World:
 
     # ------------------------------------------------------------------ sensing
     def sense(self, i: int) -> FlowPath:
-        """Sensing tick of vehicle i: measure, compute goal p*_i, replan (seed II.C-D)."""
+        """Sensing tick of vehicle i: measure, compute goal p*_i, replan (seed II.C-D).
+
+        With exact knowledge (oracle, no noise) and a world unchanged since i's last tick
+        (no vehicle moved, same waypoint, same live set) the result is the same as last
+        time, so the previous plan is reused: a settled fleet costs almost nothing.
+        """
+        exact = self.sc.sensing.knowledge == "oracle" and self.sc.sensing.noise_sigma == 0
+        key = (self.version, self.alive.tobytes(), None if self.waypoint[i] is None
+               else self.waypoint[i].tobytes())  # fmt: skip
+        if exact and self._plan_key[i] == key and self._last_path[i] is not None:
+            return self._last_path[i]
+        path = self._sense(i)
+        self._plan_key[i] = key
+        self._last_path[i] = path
+        return path
+
+    def _sense(self, i: int) -> FlowPath:
         P, known = self.measure(i)
         centroid = self.centroid_of(i, P, known)
         r = self.sc.fleet.radius
@@ -247,20 +265,17 @@ class World:
         moving = self.alive & self.nav_ok
         fleet = self.sc.fleet
         if fleet.model == "single_integrator":
-            step_single_integrator(self.pos, self.plans, moving, fleet.max_speed, dt)
+            # Plans join points of the convex region: no clamping needed.
+            moved = step_single_integrator(self.pos, self.plans, moving, fleet.max_speed, dt)
         else:
-            step_unicycle(
-                self.pos,
-                self.heading,
-                self.plans,
-                moving,
-                fleet.max_speed,
-                fleet.max_turn_rate,
-                fleet.lookahead,
-                dt,
-            )
-        self._clamp(self.pos)
-        self.version += 1
+            moved = step_unicycle(
+                self.pos, self.heading, self.plans, moving, fleet.max_speed,
+                fleet.max_turn_rate, fleet.lookahead, dt,
+            )  # fmt: skip
+            if moved:
+                self._clamp(self.pos)  # the unicycle body may cut a corner outside Q
+        if moved:
+            self.version += 1  # invalidates the shared tessellation
 
     # ------------------------------------------------------------------- faults
     def apply_fault(self, i: int, kind: str, start: bool) -> None:
