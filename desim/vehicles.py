@@ -134,8 +134,9 @@ def step_unicycle(
     Returns whether any vehicle moved.
 
     The controlled point q = p + ℓ(cos θ, sin θ) is driven at speed v_max toward the
-    target vertex (slowing within one step of it); the vertex is passed once q is within
-    ``2 ℓ`` of it, so the body tracks the polyline with an error of order ℓ.
+    target vertex (slowing within one step of it); an intermediate vertex is passed once
+    q is within ``2 ℓ`` of it, so the body tracks the polyline with an error of order ℓ
+    and comes to rest within ℓ of the plan's end.
     pos : (n, 2), heading : (n,), both updated in place.
     """
     idx = np.flatnonzero(moving & plans.active)
@@ -147,7 +148,10 @@ def step_unicycle(
     err = plans.target[idx] - q
     near = np.einsum("ij,ij->i", err, err) < (2 * ell) ** 2
     for i in idx[near].tolist():
-        plans.advance(i)
+        # The final vertex is tracked to the end (the controlled point converges on it
+        # and the body rests within ℓ of the goal); only intermediate ones are passed.
+        if plans.index[i] < len(plans.paths[i]) - 1:
+            plans.advance(i)
     err = plans.target[idx] - q
     dist = np.sqrt(np.einsum("ij,ij->i", err, err))
     speed = np.minimum(v_max, dist / dt)
