@@ -1,0 +1,502 @@
+"""Importance densities φ of the coverage cost, eq. (2), and their moments over cells.
+
+Every density gives, for a convex polygon ``V`` and a reference point ``a``, the three
+moments the coverage kernels need (seed Section II.B-C, DESIGN 3.1)::
+
+    mass  = ∫_V φ(q) dq                 (the cell's weight)
+    first = ∫_V (q - a) φ(q) dq         (centroid C_V = a + first / mass)
+    second = ∫_V ||q - a||² φ(q) dq     (the cell's term of J when a = p_i)
+
+* :class:`Uniform` - closed-form polygon (shoelace) moments: exact up to rounding.
+* :class:`GaussianMixture` - semi-analytic: after whitening each component, the divergence
+  theorem turns the first and second moments into closed-form erf/exp edge integrals and
+  the mass into one smooth 1-D integral per edge, done by composite Gauss-Legendre. The
+  relative error of every moment is below ~1e-12 (bound in :class:`GaussianMixture`),
+  uniformly over the region - including cells far in a component's tail, where a 2-D
+  quadrature scaled by sigma alone loses all relative accuracy.
+* :class:`CallableDensity` - any vectorized callable: triangle quadrature (degree 9,
+  positive weights) on the fan of each convex cell, each fan triangle subdivided so that
+  sub-triangles are no larger than the declared length scale (bound in the class).
+
+``cell_moments(verts, starts, about)`` is the batched form used by the geometry hot path;
+``moments(poly)`` is the single-polygon form of the :class:`Density` protocol.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from functools import lru_cache
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+from scipy.special import ndtr, roots_jacobi
+
+from desim.polygon import moments_batch, next_index
+
+__all__ = ["CallableDensity", "Density", "GaussianMixture", "Uniform", "as_density"]
+
+_TWO_PI = 2.0 * math.pi
+_INV_SQRT_2PI = 1.0 / math.sqrt(_TWO_PI)
+
+
+@runtime_checkable
+class Density(Protocol):
+    """What the coverage kernels need from φ : Q -> R>=0 (eq. 2)."""
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        """Density at points ``q (m, 2)``; returns ``(m,)``. Also the grid-plotting API."""
+        ...
+
+    def moments(self, poly: np.ndarray) -> tuple[float, np.ndarray, float]:
+        """``(∫φ, ∫qφ (2,), ∫||q||²φ)`` over a convex CCW polygon ``(k, 2)``."""
+        ...
+
+
+def _check_batch(verts: np.ndarray, starts: np.ndarray, about: np.ndarray) -> None:
+    if verts.ndim != 2 or verts.shape[1] != 2:
+        raise ValueError(f"verts must have shape (N, 2), got {verts.shape}")
+    if about.shape != (len(starts), 2):
+        raise ValueError(f"about must have shape ({len(starts)}, 2), got {about.shape}")
+
+
+def _single(density: object, poly: object) -> tuple[float, np.ndarray, float]:
+    """Protocol ``moments`` on top of a batched ``cell_moments``."""
+    arr = np.asarray(poly, dtype=float)
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise ValueError(f"poly must have shape (k, 2), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ValueError(f"poly has non-finite vertices: {arr.tolist()}")
+    if len(arr) < 3:
+        return 0.0, np.zeros(2), 0.0
+    m, f, s = density.cell_moments(arr, np.zeros(1, np.int64), np.zeros((1, 2)))  # type: ignore[attr-defined]
+    return float(m[0]), f[0], float(s[0])
+
+
+# ----------------------------------------------------------------------------- uniform
+
+
+@dataclass(frozen=True)
+class Uniform:
+    """Constant density φ(q) = value: moments in closed form (exact)."""
+
+    value: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.value, int | float) and math.isfinite(self.value)):
+            raise ValueError(f"value must be a finite number, got {self.value!r}")
+        if self.value <= 0:
+            raise ValueError(f"value must be > 0, got {self.value!r}")
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        return np.full(len(np.asarray(q)), float(self.value))
+
+    def moments(self, poly: np.ndarray) -> tuple[float, np.ndarray, float]:
+        return _single(self, poly)
+
+    def cell_moments(
+        self, verts: np.ndarray, starts: np.ndarray, about: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Batched moments about ``about (c, 2)`` of polygons stored flat (see module doc)."""
+        _check_batch(verts, starts, about)
+        area, first, second = moments_batch(verts, starts, about)
+        v = float(self.value)
+        return v * area, v * first, v * second
+
+
+# ------------------------------------------------------------------ gaussian mixture
+
+# Composite Gauss-Legendre for the mass edge integrals: _GL_P nodes per sub-interval and
+# sub-intervals of whitened length <= min(1, _GL_RHO / (r_max + _GL_C0)). See GaussianMixture.
+_GL_P = 12
+_GL_RHO = 8.0
+_GL_C0 = 3.0
+_TINY = 1e-300  # masses below this are subnormal-adjacent and imprecise: reported as 0
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(_GL_P)
+
+
+def _dphi(t1: np.ndarray, t2: np.ndarray) -> np.ndarray:
+    """Φ(t2) - Φ(t1) for t1 <= t2, evaluated on the side of the tail that keeps precision."""
+    right = t1 >= 0.0
+    return np.where(right, ndtr(-t1) - ndtr(-t2), ndtr(t2) - ndtr(t1))
+
+
+@dataclass(frozen=True, eq=False)
+class GaussianMixture:
+    r"""φ(q) = Σ_c w_c N(q; μ_c, Σ_c): a weighted sum of bivariate normal densities.
+
+    Parameters
+    ----------
+    weights : (c,) positive floats
+        Mass of each component (∫_{R²} φ = Σ w_c).
+    means : (c, 2) floats
+    covariances : (c, 2, 2) symmetric positive definite
+
+    Notes
+    -----
+    **Method.** For component c with Σ = L Lᵀ (Cholesky) whiten ``w = L⁻¹(q - μ)``; a cell
+    maps to a convex polygon and φ_c to ``w_c φ₂(w)``, the standard normal. With ``n_e``
+    the outward normal of edge e, ``d_e`` its signed distance from the origin and ``τ`` the
+    arc parameter (so ``||w||² = d_e² + τ²``), the divergence theorem gives exactly
+
+    * ``∫ w φ₂ = -Σ_e n_e ∫_e φ₂ ds`` and ``∫ w wᵀ φ₂ = M·I - Σ_e (∫_e w φ₂ ds) n_eᵀ``,
+      edge integrals in closed form with Φ and φ₁ (evaluated on the precise side of the
+      tail);
+    * ``M = ∫ φ₂ = Σ_e d_e ∫_e G(r) dτ`` with ``G(r) = (1 - e^{-r²/2}) / (2π r²)``
+      (field ``G(r) w`` has divergence φ₂). For a cell at whitened distance ``r₀ >= 1``
+      from the mean the constant part sums to the winding number 0 and is dropped,
+      leaving ``M = -Σ_e d_e ∫_e e^{-r²/2} / (2π r²) dτ``: no cancellation of O(1) terms,
+      so tail cells (mass 1e-100 and below) keep full relative precision.
+
+    **Error bound.** Only the 1-D mass integrals are approximated: composite Gauss-Legendre,
+    p = 8 nodes on sub-intervals of whitened length ``δ <= 2 / (r_max + 3)``. Both
+    integrands are analytic in the Bernstein ellipse with parameter ϱ = 4 around each
+    sub-interval (the ellipse reaches ``≈0.53 δ <= 0.27`` off the real axis; the poles
+    ``τ = ±i d_e`` of the split form are at distance ``>= r₀ >= 1``) and there they exceed
+    their size on the sub-interval by at most ``e^{(r_max + 0.6) · 1.56 δ} <= e^{3.2}``.
+    Trefethen's bound (ATAP Thm 19.3) then gives a relative error per sub-interval of at
+    most ``(64/15) e^{3.2} ϱ^{-2p} / (ϱ² - 1) ≈ 2.2e-10`` against ``∫|integrand|``, and
+    ``∫|integrand|`` exceeds the cell mass by at most the cancellation ratio of the two
+    forms (<= ~1e2 for cells larger than 1e-2 whitened units). Measured relative errors
+    are ~1e-15 (tests compare with closed forms on rectangles and with adaptive ``dblquad``).
+    Centroid error is then below ``2 · ε · diam(V)``: far below the 1e-4 the engine needs
+    for any σ, including σ = 0.05 on the unit square.
+
+    A cell whose mass underflows (beyond ~38 whitened units from every mean) reports mass 0.
+    """
+
+    weights: np.ndarray
+    means: np.ndarray
+    covariances: np.ndarray
+    _chol: np.ndarray = field(init=False, repr=False)
+    _inv: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        w = np.array(self.weights, dtype=float, ndmin=1)
+        mu = np.array(self.means, dtype=float, ndmin=2)
+        cov = np.array(self.covariances, dtype=float)
+        if cov.ndim == 2:
+            cov = cov[None]
+        if w.ndim != 1 or len(w) == 0:
+            raise ValueError(f"weights must have shape (c,) with c >= 1, got {w.shape}")
+        c = len(w)
+        if mu.shape != (c, 2):
+            raise ValueError(f"means must have shape ({c}, 2), got {mu.shape}")
+        if cov.shape != (c, 2, 2):
+            raise ValueError(f"covariances must have shape ({c}, 2, 2), got {cov.shape}")
+        for name, arr in (("weights", w), ("means", mu), ("covariances", cov)):
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+        bad = np.flatnonzero(w <= 0)
+        if len(bad):
+            raise ValueError(f"weights must be > 0, got weights[{bad[0]}] = {w[bad[0]]}")
+        chol = np.zeros((c, 2, 2))
+        for k in range(c):
+            s = cov[k]
+            if abs(s[0, 1] - s[1, 0]) > 1e-12 * max(abs(s[0, 0]), abs(s[1, 1]), 1e-300):
+                raise ValueError(f"covariances[{k}] must be symmetric, got {s.tolist()}")
+            a, b, dd = s[0, 0], 0.5 * (s[0, 1] + s[1, 0]), s[1, 1]
+            if a <= 0 or a * dd - b * b <= 1e-14 * a * dd:
+                raise ValueError(f"covariances[{k}] must be positive definite, got {s.tolist()}")
+            l00 = math.sqrt(a)
+            l10 = b / l00
+            chol[k] = ((l00, 0.0), (l10, math.sqrt(dd - l10 * l10)))
+        inv = np.linalg.inv(chol)
+        for name, arr in (("weights", w), ("means", mu), ("covariances", cov), ("_chol", chol)):
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        inv.setflags(write=False)
+        object.__setattr__(self, "_inv", inv)
+
+    @classmethod
+    def isotropic(
+        cls, means: object, sigmas: object, weights: object | None = None
+    ) -> GaussianMixture:
+        """Components ``N(μ_c, σ_c² I)``; ``weights`` default to 1 each."""
+        mu = np.array(means, dtype=float, ndmin=2)
+        sig = np.broadcast_to(np.asarray(sigmas, dtype=float), (len(mu),))
+        if not np.all(np.isfinite(sig)) or np.any(sig <= 0):
+            raise ValueError(f"sigmas must be finite and > 0, got {np.asarray(sigmas).tolist()}")
+        w = np.ones(len(mu)) if weights is None else weights
+        return cls(w, mu, sig[:, None, None] ** 2 * np.eye(2))
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, GaussianMixture):
+            return NotImplemented
+        return all(
+            np.array_equal(getattr(self, f), getattr(other, f))
+            for f in ("weights", "means", "covariances")
+        )
+
+    __hash__ = None  # type: ignore[assignment]
+
+    @property
+    def length_scale(self) -> float:
+        """Smallest standard deviation over components and directions (√λ_min)."""
+        return float(np.sqrt(np.min(np.linalg.eigvalsh(self.covariances))))
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        pts = np.asarray(q, dtype=float).reshape(-1, 2)
+        out = np.zeros(len(pts))
+        for k in range(len(self.weights)):
+            z = (pts - self.means[k]) @ self._inv[k].T
+            norm = self.weights[k] / (_TWO_PI * self._chol[k, 0, 0] * self._chol[k, 1, 1])
+            out += norm * np.exp(-0.5 * np.einsum("ij,ij->i", z, z))
+        return out
+
+    def moments(self, poly: np.ndarray) -> tuple[float, np.ndarray, float]:
+        return _single(self, poly)
+
+    def cell_moments(
+        self, verts: np.ndarray, starts: np.ndarray, about: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Batched moments about ``about (c, 2)`` of polygons stored flat (see module doc)."""
+        _check_batch(verts, starts, about)
+        ncell = len(starts)
+        mass = np.zeros(ncell)
+        first = np.zeros((ncell, 2))
+        second = np.zeros(ncell)
+        if ncell == 0:
+            return mass, first, second
+        nxt = next_index(starts, len(verts))
+        for k in range(len(self.weights)):
+            m, f, s = _whitened_moments((verts - self.means[k]) @ self._inv[k].T, starts, nxt)
+            L = self._chol[k]
+            b = self.means[k] - about  # (c, 2)
+            lf = f @ L.T
+            # tr(L S Lᵀ) with S symmetric 2x2 given as (sxx, sxy, syy)
+            g = L.T @ L
+            tr = g[0, 0] * s[:, 0] + 2.0 * g[0, 1] * s[:, 1] + g[1, 1] * s[:, 2]
+            wk = self.weights[k]
+            mass += wk * m
+            first += wk * (b * m[:, None] + lf)
+            second += wk * (
+                np.einsum("ij,ij->i", b, b) * m + 2.0 * np.einsum("ij,ij->i", b, lf) + tr
+            )
+        return mass, first, np.maximum(second, 0.0)
+
+
+def _edge_mass_integrals(
+    ell: np.ndarray, t1: np.ndarray, d: np.ndarray, rmax: np.ndarray, split: np.ndarray
+) -> np.ndarray:
+    """Per edge, ``∫_{t1}^{t1+ell} k(x) dτ`` with ``x = (d² + τ²)/2`` and
+    ``k = e^{-x}/x`` (negated; split form) or ``(1 - e^{-x})/x`` (unsplit form).
+
+    Composite Gauss-Legendre, _GL_P nodes on sub-intervals of length
+    ``<= min(1, _GL_RHO / (rmax + _GL_C0))`` (see GaussianMixture for the error bound).
+    """
+    nsub = np.ceil(ell * np.maximum((rmax + _GL_C0) / _GL_RHO, 1.0)).astype(np.int64)
+    edge = np.repeat(np.arange(len(ell)), nsub)
+    h = (ell / np.maximum(nsub, 1))[edge]
+    j = np.arange(len(edge)) - np.repeat(np.cumsum(nsub) - nsub, nsub)
+    tau = (t1[edge] + h * (j + 0.5))[:, None] + (0.5 * h)[:, None] * _GL_X
+    x = 0.5 * (tau * tau + (d * d)[edge][:, None])
+    sub_split = split[edge]
+    vals = np.empty(len(edge))
+    xs = x[sub_split]
+    with np.errstate(under="ignore"):
+        vals[sub_split] = -(np.exp(-xs) / xs) @ _GL_W
+    xu = x[~sub_split]
+    small = xu < 1e-8
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ku = np.where(small, 1.0 - 0.5 * xu, -np.expm1(-xu) / xu)
+    vals[~sub_split] = ku @ _GL_W
+    return np.bincount(edge, weights=0.5 * h * vals, minlength=len(ell))
+
+
+def _whitened_moments(
+    W: np.ndarray, starts: np.ndarray, nxt: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Moments of the standard normal over whitened polygons (see GaussianMixture).
+
+    Returns mass (c,), first (c, 2) about the origin, second (c, 3) as (sxx, sxy, syy).
+    """
+    A = W
+    e = W[nxt] - A
+    ell = np.hypot(e[:, 0], e[:, 1])
+    safe = np.where(ell > 0, ell, 1.0)
+    ux, uy = e[:, 0] / safe, e[:, 1] / safe
+    nx, ny = uy, -ux
+    d = A[:, 0] * nx + A[:, 1] * ny
+    t1 = A[:, 0] * ux + A[:, 1] * uy
+    t2 = t1 + ell
+    with np.errstate(under="ignore"):
+        phid = _INV_SQRT_2PI * np.exp(-0.5 * d * d)
+        i0 = phid * _dphi(t1, t2)
+        i1 = phid * _INV_SQRT_2PI * (np.exp(-0.5 * t1 * t1) - np.exp(-0.5 * t2 * t2))
+    # Which form of the mass integrand: distance from the mean (origin) to the polygon.
+    tstar = np.clip(0.0, t1, t2)
+    seg2 = d * d + tstar * tstar
+    inside = np.minimum.reduceat(d, starts) >= 0.0
+    r0 = np.sqrt(np.minimum.reduceat(seg2, starts))
+    counts = np.diff(np.append(starts, len(W)))
+    split = np.repeat(~inside & (r0 >= 1.0), counts)
+    rmax = np.sqrt(np.maximum(A[:, 0] ** 2 + A[:, 1] ** 2, W[nxt, 0] ** 2 + W[nxt, 1] ** 2))
+    edge_mass = d * _edge_mass_integrals(ell, t1, d, rmax, split) / (2.0 * _TWO_PI)
+    mass = np.add.reduceat(edge_mass, starts)
+    mass[~(mass >= _TINY)] = 0.0
+    first = -np.add.reduceat(np.stack([nx * i0, ny * i0], axis=1), starts, axis=0)
+    first[mass == 0.0] = 0.0
+    # ∫_e w φ₂ ds = d n I0 + u I1 ; S = M I - Σ (∫_e w φ₂) n_eᵀ (symmetrized)
+    wx = d * nx * i0 + ux * i1
+    wy = d * ny * i0 + uy * i1
+    flux = np.add.reduceat(np.stack([wx * nx, 0.5 * (wx * ny + wy * nx), wy * ny], 1), starts, 0)
+    second = np.stack([mass - flux[:, 0], -flux[:, 1], mass - flux[:, 2]], axis=1)
+    second[mass == 0.0] = 0.0
+    return mass, first, second
+
+
+# ------------------------------------------------------------------ callable density
+
+_TRI_P = 5  # conical-product rule with 5x5 nodes: exact to degree 9, positive weights
+_TRI_DEGREE = 2 * _TRI_P - 1
+_TRI_RHO = 1.0  # sub-triangle diameter <= _TRI_RHO * length_scale
+_TRI_MAX_SUB = 48
+
+
+@lru_cache(maxsize=64)
+def _subdivided_rule(m: int) -> tuple[np.ndarray, np.ndarray]:
+    """Barycentric nodes (K, 3) and weights (K,) summing to 1 for an m x m subdivision.
+
+    Stroud's conical product rule (Gauss-Jacobi x Gauss-Legendre) on each of the m²
+    congruent sub-triangles of the reference triangle.
+    """
+    gj_x, gj_w = roots_jacobi(_TRI_P, 1.0, 0.0)  # weight (1 - x) on [-1, 1]
+    gl_x, gl_w = np.polynomial.legendre.leggauss(_TRI_P)
+    u = 0.5 * (gj_x + 1.0)
+    v = 0.5 * (gl_x + 1.0)
+    uu, vv = np.meshgrid(u, v, indexing="ij")
+    ww = np.outer(gj_w, gl_w)
+    x = (uu).ravel()
+    y = (vv * (1.0 - uu)).ravel()
+    w = ww.ravel() / ww.sum()
+    subs = []
+    for a in range(m):
+        for b in range(m - a):
+            subs.append(((a, b), (a + 1, b), (a, b + 1)))
+            if a + b < m - 1:
+                subs.append(((a + 1, b), (a + 1, b + 1), (a, b + 1)))
+    corners = np.array(subs, dtype=float) / m  # (m², 3, 2) in (λ1, λ2)
+    p0, p1, p2 = corners[:, 0], corners[:, 1], corners[:, 2]
+    pts = (
+        p0[:, None, :]
+        + x[None, :, None] * (p1 - p0)[:, None, :]
+        + y[None, :, None] * (p2 - p0)[:, None, :]
+    )
+    pts = pts.reshape(-1, 2)
+    bary = np.column_stack([1.0 - pts[:, 0] - pts[:, 1], pts[:, 0], pts[:, 1]])
+    weights = np.tile(w, len(subs)) / len(subs)
+    bary.setflags(write=False)
+    weights.setflags(write=False)
+    return bary, weights
+
+
+class CallableDensity:
+    """Any vectorized callable ``fn(q (m, 2)) -> (m,) >= 0``, integrated by quadrature.
+
+    Parameters
+    ----------
+    fn : callable
+    length_scale : float or None
+        Distance over which φ changes appreciably. Each fan triangle of a cell is split
+        into m² similar sub-triangles with ``m = ceil(h / length_scale)`` (h its longest
+        edge, capped at 48); ``None`` uses m = 2 (φ assumed smooth on the cell scale).
+
+    Notes
+    -----
+    Error bound: the rule integrates polynomials of degree <= 9 exactly with positive
+    weights, so on a sub-triangle S of diameter δ, ``|E_S(f)| <= 2|S| δ^10 / 10! ·
+    max_S |D^10 f|`` (Taylor remainder). For ``f = φ · g`` with g of degree k (k = 1
+    for the first moment, 2 for the second) the same holds with 10 replaced by 10 - k.
+    If φ's r-th directional derivatives are bounded by ``C_r max φ / ℓ^r`` the relative
+    error is at most ``2 C_{10-k} (δ/ℓ)^{10-k} / (10-k)!`` ~ 5e-6·C for δ = ℓ.
+    """
+
+    def __init__(self, fn: Callable[[np.ndarray], np.ndarray], length_scale: float | None = None):
+        if not callable(fn):
+            raise ValueError(f"fn must be callable, got {fn!r}")
+        if length_scale is not None and not (
+            isinstance(length_scale, int | float)
+            and math.isfinite(length_scale)
+            and length_scale > 0
+        ):
+            raise ValueError(f"length_scale must be a finite number > 0, got {length_scale!r}")
+        self._fn = fn
+        self._ls = None if length_scale is None else float(length_scale)
+
+    @property
+    def fn(self) -> Callable[[np.ndarray], np.ndarray]:
+        return self._fn
+
+    @property
+    def length_scale(self) -> float | None:
+        return self._ls
+
+    def __repr__(self) -> str:
+        return f"CallableDensity({self._fn!r}, length_scale={self._ls!r})"
+
+    def __call__(self, q: np.ndarray) -> np.ndarray:
+        pts = np.asarray(q, dtype=float).reshape(-1, 2)
+        val = np.asarray(self._fn(pts), dtype=float)
+        if val.shape != (len(pts),):
+            raise ValueError(f"density callable returned shape {val.shape}, expected ({len(pts)},)")
+        return val
+
+    def moments(self, poly: np.ndarray) -> tuple[float, np.ndarray, float]:
+        return _single(self, poly)
+
+    def cell_moments(
+        self, verts: np.ndarray, starts: np.ndarray, about: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Batched moments about ``about (c, 2)`` of polygons stored flat (see module doc)."""
+        _check_batch(verts, starts, about)
+        ncell = len(starts)
+        counts = np.diff(np.append(starts, len(verts)))
+        cell = np.repeat(np.arange(ncell), counts)
+        apex = np.add.reduceat(verts, starts, axis=0) / counts[:, None] if ncell else verts[:0]
+        nxt = next_index(starts, len(verts))
+        a, b, c = apex[cell], verts, verts[nxt]
+        ab, ac = b - a, c - a
+        area = 0.5 * (ab[:, 0] * ac[:, 1] - ab[:, 1] * ac[:, 0])
+        h = np.sqrt(
+            np.max(np.stack([(ab**2).sum(1), (ac**2).sum(1), ((c - b) ** 2).sum(1)]), axis=0)
+        )
+        if self._ls is None:
+            msub = np.full(len(verts), 2)
+        else:
+            msub = np.clip(np.ceil(h / (_TRI_RHO * self._ls)), 1, _TRI_MAX_SUB).astype(int)
+        mass = np.zeros(ncell)
+        first = np.zeros((ncell, 2))
+        second = np.zeros(ncell)
+        for m in np.unique(msub):
+            sel = np.flatnonzero(msub == m)
+            bary, wts = _subdivided_rule(int(m))
+            q = (
+                bary[None, :, 0:1] * a[sel][:, None, :]
+                + bary[None, :, 1:2] * b[sel][:, None, :]
+                + bary[None, :, 2:3] * c[sel][:, None, :]
+            )
+            phi = self(q.reshape(-1, 2)).reshape(len(sel), -1) * (wts * 1.0)[None, :]
+            rel = q - about[cell[sel]][:, None, :]
+            ar = area[sel]
+            np.add.at(mass, cell[sel], ar * phi.sum(1))
+            np.add.at(first, cell[sel], ar[:, None] * np.einsum("tk,tkj->tj", phi, rel))
+            np.add.at(second, cell[sel], ar * np.einsum("tk,tk->t", phi, (rel**2).sum(2)))
+        return mass, first, second
+
+
+def as_density(obj: object = None) -> Density:
+    """Coerce to a :class:`Density`: None -> Uniform(), a positive number -> Uniform(value),
+    a Density -> itself, any other callable -> CallableDensity(obj)."""
+    if obj is None:
+        return Uniform()
+    if isinstance(obj, bool):
+        raise ValueError(f"density must be None, a number, a Density or a callable, got {obj!r}")
+    if isinstance(obj, int | float):
+        return Uniform(float(obj))
+    if isinstance(obj, Density):
+        return obj
+    if callable(obj):
+        return CallableDensity(obj)  # type: ignore[arg-type]
+    raise ValueError(f"density must be None, a number, a Density or a callable, got {obj!r}")
