@@ -309,10 +309,11 @@ def _cells_knn(pts: np.ndarray, reg: _Region, act: np.ndarray) -> list[Poly]:
         k = min(m, 16)
         while True:
             d, idx = tree.query(sub[a], k=k)
-            cand = [(float(dd) ** 2, int(act[j])) for dd, j in zip(d, idx, strict=True) if j != a]
+            d, idx = np.atleast_1d(d).tolist(), np.atleast_1d(idx).tolist()
+            cand = [(dd * dd, int(act[j])) for dd, j in zip(d, idx, strict=True) if j != a]
             poly = _clip_cell(P[i][0], P[i][1], cand, P, reg)
             r2 = max((x - P[i][0]) ** 2 + (y - P[i][1]) ** 2 for x, y, _ in poly)
-            if k >= m or cand[-1][0] > 4.0 * r2:
+            if k >= m or cand[-1][0] > 4.0 * r2:  # farther generators cannot clip
                 break
             k = min(m, 2 * k)
         out.append(poly)
@@ -345,7 +346,7 @@ def _cells_delaunay(pts: np.ndarray, reg: _Region, act: np.ndarray) -> _Flat:
     verts, labels, starts, counts = pg.voronoi_flat(
         pts[act] - c0, reg.normals, reg.offsets - reg.normals @ c0, reg.tol, 8.0 * reg.diam
     )
-    gl = np.where(labels >= m, -(10**9), act[np.minimum(labels, m - 1)])
+    gl = np.where(labels >= m, -(10**9), act[np.clip(labels, 0, m - 1)])
     labels = np.where(labels < 0, labels, gl)
     verts += c0
     area = pg.areas_batch(verts, starts)

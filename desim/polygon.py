@@ -35,7 +35,10 @@ _EMPTY.setflags(write=False)
 
 
 def _as_poly(poly: object, name: str = "poly") -> np.ndarray:
-    arr = np.asarray(poly, dtype=float)
+    try:
+        arr = np.asarray(poly, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be an array of shape (k, 2), got {poly!r}") from None
     if arr.ndim != 2 or arr.shape[1] != 2:
         raise ValueError(f"{name} must have shape (k, 2), got {arr.shape}")
     if not np.all(np.isfinite(arr)):

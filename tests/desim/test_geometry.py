@@ -1,0 +1,423 @@
+"""Bounded Voronoi cells, neighbours, moments and cost (seed Section II, DESIGN 3.1).
+
+References are independent of the implementation: shapely for areas, unions and
+containment; brute-force nearest-generator assignment on grids for cells, J and
+centroids; power diagrams for the optimality of the Voronoi partition.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+from hypothesis import HealthCheck, assume, given, note, settings
+from hypothesis import strategies as st
+from hypothesis.control import currently_in_test_context
+from scipy.spatial import ConvexHull
+from shapely.geometry import Point, Polygon
+
+from desim import geometry as G
+from desim import polygon as pg
+from desim.density import GaussianMixture, Uniform
+
+FAST = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+def grid(region: np.ndarray, m: int) -> tuple[np.ndarray, float]:
+    """Midpoints of an m x m grid over the region's bounding box, kept if inside; cell area."""
+    lo, hi = region.min(0), region.max(0)
+    h = (hi - lo) / m
+    xs = lo[0] + h[0] * (np.arange(m) + 0.5)
+    ys = lo[1] + h[1] * (np.arange(m) + 0.5)
+    q = np.stack(np.meshgrid(xs, ys), -1).reshape(-1, 2)
+    inside = shapely.contains_xy(Polygon(region), q[:, 0], q[:, 1])
+    return q[inside], float(h[0] * h[1])
+
+
+def nearest(q: np.ndarray, P: np.ndarray, act: np.ndarray) -> np.ndarray:
+    d2 = ((q[:, None, :] - P[act][None]) ** 2).sum(-1)
+    return act[np.argmin(d2, axis=1)]
+
+
+@st.composite
+def configs(draw, max_n: int = 30, convex: bool = False):
+    """(points, region, active): random points, some snapped to the boundary."""
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    if convex:
+        raw = rng.random((draw(st.integers(3, 9)), 2)) * 2.0 - 0.5
+        hull = ConvexHull(raw)
+        region = raw[hull.vertices]
+        assume(Polygon(region).area > 0.05)
+    else:
+        region = G.UNIT_SQUARE
+    n = draw(st.integers(1, max_n))
+    w = rng.dirichlet(np.ones(len(region)) * 0.7, size=n)
+    P = w @ region
+    snap = rng.random(n) < 0.15  # some generators on an edge of Q
+    e = rng.integers(len(region), size=n)
+    t = rng.random(n)
+    P[snap] = (region[e] + t[:, None] * (np.roll(region, -1, 0)[e] - region[e]))[snap]
+    active = None
+    if draw(st.booleans()):
+        mask = rng.random(n) < 0.7
+        mask[rng.integers(n)] = True
+        active = np.flatnonzero(mask)
+    return P, region, active
+
+
+def check_cells(P, region, active, cells):
+    if currently_in_test_context():
+        note(f"P={np.asarray(P).tolist()!r} region={np.asarray(region).tolist()!r} {active=!r}")
+    n = len(P)
+    act = np.arange(n) if active is None else np.asarray(active)
+    Q = Polygon(region)
+    assert len(cells) == n
+    polys = {}
+    for i in range(n):
+        if i not in act:
+            assert cells[i].shape == (0, 2)
+            continue
+        c = cells[i]
+        assert c.shape[1] == 2 and len(c) >= 3
+        assert pg.polygon_area(c) > 0  # counter-clockwise, non-degenerate
+        poly = Polygon(c)
+        assert poly.is_valid
+        assert poly.distance(Point(P[i])) <= 1e-9  # contains its generator
+        assert Q.buffer(1e-9).contains(poly)
+        polys[i] = poly
+    total = sum(p.area for p in polys.values())
+    assert total == pytest.approx(Q.area, rel=1e-9)
+    # Pairwise overlaps of zero area (shapely.union_all is not robust enough to use here:
+    # GEOS 3.14 loses a quarter of the area on one hypothesis example; pairwise is exact).
+    arr = np.array(list(polys.values()), dtype=object)
+    overlap = shapely.area(shapely.intersection(arr[:, None], arr[None, :]))
+    np.fill_diagonal(overlap, 0.0)
+    assert overlap.max(initial=0.0) < 1e-12
+    # Cells are the Voronoi cells: sample points lie in the cell of their nearest generator.
+    rng = np.random.default_rng(0)
+    q = rng.dirichlet(np.ones(len(region)), size=400) @ region
+    own = nearest(q, P, act)
+    for i, poly in polys.items():
+        sel = own == i
+        d = shapely.distance(poly, shapely.points(q[sel]))
+        assert np.all(d <= 1e-9)
+
+
+@FAST
+@given(configs())
+def test_cells_partition_unit_square(cfg):
+    P, region, active = cfg
+    check_cells(P, region, active, G.voronoi_cells(P, region, active))
+
+
+@FAST
+@given(configs(convex=True))
+def test_cells_partition_random_convex_region(cfg):
+    P, region, active = cfg
+    check_cells(P, region, active, G.voronoi_cells(P, region, active))
+
+
+@pytest.mark.parametrize("path", ["python", "delaunay", "knn"])
+@pytest.mark.parametrize("n", [1, 2, 3, 25, 200])
+def test_every_path_gives_the_same_cells(path, n, monkeypatch):
+    rng = np.random.default_rng(n)
+    P = rng.random((n, 2))
+    ref = [Polygon(c) for c in G.voronoi_cells(P)]
+    if path == "python":
+        monkeypatch.setattr(G, "_SMALL_N", 10**9)
+    else:
+        monkeypatch.setattr(G, "_SMALL_N", 0)
+    if path == "knn":
+
+        def fail(*a, **k):
+            raise pg.Degenerate("forced")
+
+        monkeypatch.setattr(pg, "voronoi_flat", fail)
+    cells = G.voronoi_cells(P)
+    check_cells(P, G.UNIT_SQUARE, None, cells)
+    for c, r in zip(cells, ref, strict=True):
+        assert Polygon(c).symmetric_difference(r).area < 1e-12
+
+
+def test_voronoi_cell_matches_all_cells():
+    rng = np.random.default_rng(1)
+    for n in (1, 2, 5, 40, 300):
+        P = rng.random((n, 2))
+        act = np.sort(rng.choice(n, size=max(1, n // 2), replace=False))
+        cells = G.voronoi_cells(P, active=act)
+        for i in range(n):
+            one = G.voronoi_cell(P, i, active=act)
+            if i in act:
+                assert Polygon(one).symmetric_difference(Polygon(cells[i])).area < 1e-12
+            else:
+                assert one.shape == (0, 2)
+
+
+def test_known_values():
+    assert G.coverage_cost([[0.5, 0.5]]) == pytest.approx(1 / 6, rel=1e-14)
+    quarter = [[0.25, 0.25], [0.75, 0.25], [0.25, 0.75], [0.75, 0.75]]
+    assert G.coverage_cost(quarter) == pytest.approx(1 / 24, rel=1e-14)
+    c = G.cell_centroids(quarter)
+    assert np.allclose(c, quarter, atol=1e-14)
+    # A corner generator owns the whole square: J = ∫∫ x² + y² = 2/3.
+    assert G.coverage_cost([[0.0, 0.0]]) == pytest.approx(2 / 3, rel=1e-14)
+    # Uniform value scales mass and cost, not centroids.
+    t = G.tessellate(quarter, density=Uniform(3.0))
+    assert np.allclose(t.mass, 0.75) and t.total_cost == pytest.approx(3 / 24)
+
+
+def test_degenerate_configurations():
+    # n = 2: the bisector splits the square.
+    cells = G.voronoi_cells([[0.2, 0.5], [0.8, 0.5]])
+    assert Polygon(cells[0]).equals(Polygon([(0, 0), (0.5, 0), (0.5, 1), (0, 1)]))
+    # collinear generators: vertical strips
+    P = np.column_stack([np.linspace(0.05, 0.95, 30), np.full(30, 0.5)])
+    for cells in (G.voronoi_cells(P), G.voronoi_cells(P[:5])):
+        check_cells(P[: len(cells)], G.UNIT_SQUARE, None, cells)
+        assert all(np.ptp(c[:, 1]) == pytest.approx(1.0) for c in cells)
+    # generators at the corners and on edges
+    B = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0], [0, 0.5], [1, 0.5], [0.5, 1]])
+    for extra in (0, 30):
+        P = np.vstack([B, np.random.default_rng(2).random((extra, 2)) * 0.8 + 0.1])
+        check_cells(P, G.UNIT_SQUARE, None, G.voronoi_cells(P))
+    # lattice (cocircular quadruples everywhere)
+    L = np.stack(np.meshgrid((np.arange(7) + 0.5) / 7, (np.arange(7) + 0.5) / 7), -1).reshape(-1, 2)
+    t = G.tessellate(L)
+    assert t.total_cost == pytest.approx(49 * (1 / 7) ** 4 / 6, rel=1e-12)
+    assert all(len(c) == 4 for c in t.cells)
+    # empty active set and n = 0
+    t = G.tessellate(L, active=[])
+    assert all(c.shape == (0, 2) for c in t.cells) and t.total_cost == 0.0
+    assert np.isnan(t.centroid).all()
+    assert G.voronoi_cells(np.zeros((0, 2))) == []
+    # bool mask for active
+    m = np.zeros(len(L), bool)
+    m[[3, 10]] = True
+    assert [len(c) > 0 for c in G.voronoi_cells(L, active=m)] == list(m)
+
+
+def test_neighbours_match_shared_frontiers():
+    rng = np.random.default_rng(4)
+    for n in (2, 3, 8, 60):
+        P = rng.random((n, 2))
+        nb = G.neighbours(P)
+        cells = [Polygon(c) for c in G.voronoi_cells(P)]
+        for i in range(n):
+            for k in range(n):
+                if i == k:
+                    continue
+                shared = cells[i].boundary.intersection(cells[k].buffer(1e-12)).length
+                assert (k in nb[i]) == (shared > 1e-9), (i, k, shared)
+    # four cocircular points: diagonal cells meet at a point only
+    quarter = [[0.25, 0.25], [0.75, 0.25], [0.25, 0.75], [0.75, 0.75]]
+    assert G.neighbours(quarter) == [{1, 2}, {0, 3}, {0, 3}, {1, 2}]
+    assert G.neighbours(quarter, active=[0, 3]) == [{3}, set(), set(), {0}]
+
+
+@settings(max_examples=10, deadline=None)
+@given(configs(max_n=12), st.sampled_from(["uniform", "gauss"]))
+def test_cost_and_centroids_match_grid(cfg, kind):
+    P, region, active = cfg
+    dens = Uniform() if kind == "uniform" else GaussianMixture.isotropic([[0.4, 0.6]], 0.15)
+    t = G.tessellate(P, region, dens, active)
+    act = np.arange(len(P)) if active is None else active
+    q, h = grid(region, 400)
+    w = dens(q) * h
+    own = nearest(q, P, act)
+    d2 = ((q - P[own]) ** 2).sum(1)
+    # Midpoint rule: ψ is continuous, so J is O(h²); a cell's mass and centroid carry O(h)
+    # errors from its boundary pixels (measured up to 1.6e-4 in mass at h = 1/400, against
+    # dblquad; precise density checks live in test_density.py).
+    assert t.total_cost == pytest.approx(float(w @ d2), rel=2e-4, abs=1e-6)
+    for i in act:
+        sel = own == i
+        mass = w[sel].sum()
+        assert t.mass[i] == pytest.approx(mass, rel=5e-3, abs=3e-4)
+        if mass > 1e-2:
+            c = (w[sel, None] * q[sel]).sum(0) / mass
+            assert np.allclose(t.centroid[i], c, atol=3e-3)
+
+
+def power_cells(P: np.ndarray, wts: np.ndarray) -> list[np.ndarray]:
+    """Power diagram: {q : |q-p_i|² - w_i <= |q-p_j|² - w_j}, a different partition of Q."""
+    out = []
+    for i in range(len(P)):
+        c = G.UNIT_SQUARE.copy()
+        for j in range(len(P)):
+            if j != i:
+                nrm = P[j] - P[i]
+                off = 0.5 * (P[j] @ P[j] - P[i] @ P[i] - wts[j] + wts[i])
+                c = G.clip_halfplane(c, nrm, off)
+        out.append(c)
+    return out
+
+
+@FAST
+@given(st.integers(2, 10), st.integers(0, 10**6), st.sampled_from(["uniform", "gauss"]))
+def test_voronoi_partition_minimises_cost(n, seed, kind):
+    """Seed II.B: for fixed P, the Voronoi partition has the least cost (claim (c))."""
+    rng = np.random.default_rng(seed)
+    P = rng.random((n, 2))
+    dens = Uniform() if kind == "uniform" else GaussianMixture.isotropic([[0.3, 0.3]], 0.2)
+    J = G.coverage_cost(P, density=dens)
+    wts = rng.normal(scale=0.05, size=n)
+    other = 0.0
+    for i, c in enumerate(power_cells(P, wts)):
+        if len(c):
+            m, f, s = dens.moments(c)
+            other += s - 2 * P[i] @ f + (P[i] @ P[i]) * m
+    assert J <= other + 1e-12
+    # Discrete form on a grid: nearest assignment beats any reassignment of grid points.
+    q, h = grid(G.UNIT_SQUARE, 80)
+    w = dens(q) * h
+    a = nearest(q, P, np.arange(n))
+    b = a.copy()
+    flip = rng.random(len(q)) < 0.2
+    b[flip] = rng.integers(n, size=flip.sum())
+    cost = lambda lab: float(w @ ((q - P[lab]) ** 2).sum(1))  # noqa: E731
+    assert cost(a) <= cost(b)
+    if np.any(a != b):
+        assert cost(a) < cost(b)
+
+
+def test_validate_region():
+    ccw = G.validate_region([[0, 0], [1, 0], [1, 1], [0, 1], [0, 0]])  # closing vertex
+    assert ccw.shape == (4, 2)
+    assert len(G.validate_region([[0, 0], [0.5, 0], [1, 0], [1, 1], [0, 1]])) == 4  # collinear
+    cw = G.validate_region([[0, 0], [0, 1], [1, 1], [1, 0]])  # clockwise in, CCW out
+    assert pg.polygon_area(cw) == pytest.approx(1.0)
+    assert {tuple(v) for v in cw.tolist()} == {(0, 0), (0, 1), (1, 1), (1, 0)}
+    bad = [
+        ([[0, 0, 0], [1, 1, 1], [2, 0, 0]], "region must have shape"),
+        ([[0, 0], [1, 1]], "at least 3 distinct"),
+        ([[0, 0], [1, np.nan], [1, 1]], "region has non-finite"),
+        ([[0, 0], [1, 1], [2, 2]], "region is degenerate"),
+        ([[0, 0], [2, 0], [1, 0.2], [1, 2]], "region is not convex"),
+        ([[0, 0], [1, 1], [1, 0], [0, 1]], "region is (degenerate|not convex)"),  # bow tie
+        ([[0, 0], [0, 0], [1, 1]], "at least 3 distinct"),
+        ([[np.cos(a), np.sin(a)] for a in np.arange(5) * 4 * np.pi / 5], "self-intersecting"),
+    ]
+    for reg, msg in bad:
+        with pytest.raises(ValueError, match=msg):
+            G.validate_region(reg)
+
+
+@pytest.mark.parametrize("n", [3, 50])
+def test_validate_points_errors_name_the_index(n):
+    P = np.random.default_rng(0).random((n, 2)) * 0.8 + 0.1
+    assert np.array_equal(G.validate_points(P), P)
+    for k, val, msg in [
+        (1, [np.nan, 0.5], r"points\[1\] is not finite"),
+        (2, [1.5, 0.5], r"points\[2\] = .* outside the region"),
+        (2, P[0], r"points\[0\] and points\[2\] coincide"),
+    ]:
+        Q = P.copy()
+        Q[k] = val
+        with pytest.raises(ValueError, match=msg):
+            G.validate_points(Q)
+        with pytest.raises(ValueError, match=msg):
+            G.tessellate(Q)
+    with pytest.raises(ValueError, match="shape"):
+        G.voronoi_cells(np.zeros((3, 3)))
+    # coincident points are fine when one of them is inactive
+    Q = P.copy()
+    Q[2] = Q[0]
+    G.voronoi_cells(Q, active=[0, 1])
+    # points on the boundary and within rounding outside are accepted
+    G.validate_points([[1.0 + 1e-13, 0.5], [0.0, 0.0]])
+
+
+def test_active_and_index_errors():
+    P = [[0.1, 0.1], [0.9, 0.9], [0.5, 0.2]]
+    for active, msg in [
+        ([0, 3], "active index 3 out of range"),
+        ([-1], "active index -1 out of range"),
+        ([0, 0], "duplicate index 0"),
+        ([0.5], "integer indices"),
+        (np.array([True, False]), "mask must have shape"),
+    ]:
+        with pytest.raises(ValueError, match=msg):
+            G.voronoi_cells(P, active=active)
+    for i in (3, -1, 1.0, True):
+        with pytest.raises(ValueError, match="i must be an index"):
+            G.voronoi_cell(P, i)
+    assert len(G.voronoi_cells(P, active={0, 2})[2]) > 0  # any iterable of ints
+
+
+def test_tessellation_is_immutable_and_consistent():
+    P = np.random.default_rng(3).random((40, 2))
+    t = G.tessellate(P)
+    with pytest.raises(ValueError):
+        t.mass[0] = 1.0
+    with pytest.raises(ValueError):
+        t.cells[0][0, 0] = 1.0
+    with pytest.raises(AttributeError):
+        t.total_cost = 0.0  # type: ignore[misc]
+    assert t.total_cost == pytest.approx(t.cost.sum())
+    assert np.allclose(G.cell_centroids(P), t.centroid)
+    assert G.coverage_cost(P) == t.total_cost
+    assert t.mass.sum() == pytest.approx(1.0)
+
+
+def test_clip_halfplane_against_shapely():
+    rng = np.random.default_rng(6)
+    for _ in range(50):
+        raw = rng.random((8, 2))
+        poly = raw[ConvexHull(raw).vertices]
+        nrm = rng.normal(size=2)
+        off = float(nrm @ rng.random(2))
+        got = G.clip_halfplane(poly, nrm, off)
+        big = 10.0
+        t = np.array([-nrm[1], nrm[0]]) / np.linalg.norm(nrm)
+        base = nrm * off / (nrm @ nrm)
+        u = big * nrm / np.linalg.norm(nrm)
+        half = Polygon([base + big * t, base - big * t, base - big * t - u, base + big * t - u])
+        ref = Polygon(poly).intersection(half)
+        if ref.area < 1e-12:
+            assert got.shape == (0, 2)
+        else:
+            assert pg.polygon_area(got) == pytest.approx(ref.area, rel=1e-12)
+            assert Polygon(got).symmetric_difference(ref).area < 1e-12
+    sq = G.UNIT_SQUARE
+    assert G.clip_halfplane(sq, [1, 0], 2.0).shape == (4, 2)  # untouched
+    assert G.clip_halfplane(sq, [1, 0], 0.0).shape == (0, 2)  # only an edge remains
+    assert G.clip_halfplane(np.zeros((0, 2)), [1, 0], 0.0).shape == (0, 2)
+    with pytest.raises(ValueError, match="normal"):
+        G.clip_halfplane(sq, [0, 0], 1.0)
+    with pytest.raises(ValueError, match="poly"):
+        G.clip_halfplane([[0, 0], [1]], [1, 0], 1.0)
+
+
+def test_project_outside_discs():
+    p = np.array([0.5, 0.5])
+    assert np.array_equal(G.project_outside_discs(p, np.zeros((0, 2)), []), p)
+    assert np.array_equal(G.project_outside_discs(p, [[2.0, 2.0]], [0.1]), p)
+    got = G.project_outside_discs([0.55, 0.5], [[0.5, 0.5]], [0.2])
+    assert np.allclose(got, [0.7, 0.5])
+    assert np.allclose(G.project_outside_discs(p, [[0.5, 0.5]], [0.2]), [0.7, 0.5])  # centre: +x
+    # overlapping discs: the nearest free point is where the circles cross
+    c = np.array([[0.4, 0.5], [0.6, 0.5]])
+    got = G.project_outside_discs([0.5, 0.5], c, [0.15, 0.15])
+    assert np.allclose(got, [0.5, 0.5 + np.sqrt(0.15**2 - 0.1**2)]) or np.allclose(
+        got, [0.5, 0.5 - np.sqrt(0.15**2 - 0.1**2)]
+    )
+    rng = np.random.default_rng(8)
+    for _ in range(30):
+        cs, rs = rng.random((4, 2)), rng.random(4) * 0.3 + 0.02
+        q = rng.random(2)
+        got = G.project_outside_discs(q, cs, rs)
+        assert np.all(np.hypot(*(got - cs).T) >= rs * (1 - 1e-9))
+        if np.all(np.hypot(*(q - cs).T) >= rs):
+            assert np.array_equal(got, q)
+            continue
+        # no free point is nearer: sample the neighbourhood densely
+        ang = np.linspace(0, 2 * np.pi, 720, endpoint=False)
+        for r in np.linspace(0, np.hypot(*(got - q)), 40)[:-1]:
+            ring = q + r * np.column_stack([np.cos(ang), np.sin(ang)])
+            d = np.hypot(ring[:, None, 0] - cs[None, :, 0], ring[:, None, 1] - cs[None, :, 1])
+            assert not np.any(np.all(d >= rs * (1 + 1e-9), axis=1))
+    with pytest.raises(ValueError, match="radii"):
+        G.project_outside_discs(p, [[0, 0]], [-1.0])
+    with pytest.raises(ValueError, match="point"):
+        G.project_outside_discs([np.nan, 0], [[0, 0]], [1.0])
