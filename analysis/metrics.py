@@ -29,26 +29,21 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
+from desim.network import FATES
+
 __all__ = [
     "FATES",
     "PROTOCOL_COLUMNS",
     "bootstrap_ci",
     "cost_metrics",
     "detection_metrics",
+    "flatten_latencies",
     "network_metrics",
     "protocol_metrics",
     "run_costs",
     "violation_metrics",
 ]
 
-FATES = (
-    "delivered",
-    "dropped_loss",
-    "dropped_partition",
-    "dropped_range",
-    "duplicated",
-    "undeliverable",
-)
 PROTOCOL_COLUMNS = (
     "episodes_started",
     "episodes_succeeded",
@@ -142,8 +137,8 @@ def _frame(rows: list[dict], by: list[str], missing: list[str] | None = None) ->
     return df
 
 
-def _latencies(series: pd.Series) -> np.ndarray:
-    """Flatten the list column ``detection_latencies`` (NaN = never detected)."""
+def flatten_latencies(series: pd.Series) -> np.ndarray:
+    """Flatten the list column ``detection_latencies`` (seconds; NaN = never detected)."""
     parts = [np.asarray(v, dtype=float).ravel() for v in series if v is not None]
     return np.concatenate(parts) if parts else np.zeros(0)
 
@@ -162,6 +157,16 @@ def _poisson_ci(count: float, exposure: float, confidence: float) -> tuple[float
     return float(lo / exposure), float(hi / exposure)
 
 
+def _binomial_ci(k: int, n: int, confidence: float) -> tuple[float, float]:
+    """Exact (Clopper-Pearson) interval of a proportion k / n."""
+    if n == 0:
+        return math.nan, math.nan
+    a = (1 - confidence) / 2
+    lo = float(stats.beta.ppf(a, k, n - k + 1)) if k > 0 else 0.0
+    hi = float(stats.beta.ppf(1 - a, k + 1, n - k)) if k < n else 1.0
+    return lo, hi
+
+
 def detection_metrics(
     runs: pd.DataFrame,
     by: Sequence[str] | str | None = None,
@@ -177,7 +182,8 @@ def detection_metrics(
 
     Returns
     -------
-    DataFrame: by..., runs, faults, detected, never_detected, missed_detections,
+    DataFrame: by..., runs, faults, detected, never_detected, detected_fraction (of the
+    injected faults, with _lo/_hi exact binomial interval), missed_detections,
     latency_median, latency_median_lo, latency_median_hi, latency_p90, latency_p90_lo,
     latency_p90_hi (seconds), false_alarms, vehicle_hours, false_alarm_rate (per
     vehicle-hour: false_alarms / (n_vehicles * timing.duration / 3600)),
@@ -193,10 +199,13 @@ def detection_metrics(
         if "faults_injected" in g:
             row["faults"] = int(g["faults_injected"].sum())
         if "detection_latencies" in g:
-            lat = _latencies(g["detection_latencies"])
+            lat = flatten_latencies(g["detection_latencies"])
             fin = lat[np.isfinite(lat)]
             row["detected"] = len(fin)
             row["never_detected"] = int(np.sum(~np.isfinite(lat)))
+            lo, hi = _binomial_ci(len(fin), len(lat), confidence)
+            row |= {"detected_fraction": len(fin) / len(lat) if len(lat) else math.nan,
+                    "detected_fraction_lo": lo, "detected_fraction_hi": hi}  # fmt: skip
             for name, q in (("median", 0.5), ("p90", 0.9)):
                 est, lo, hi = bootstrap_ci(
                     fin, _quantile(q), rng, confidence=confidence, n_resamples=n_resamples
@@ -401,16 +410,19 @@ def network_metrics(
         for key, g in _groups(m, keys):
             total = len(g)
             counts = g["fate"].astype(str).value_counts()
-            for fate in FATES:
+            for fate in [*FATES, *sorted(set(counts.index) - set(FATES))]:
                 n = int(counts.get(fate, 0))
                 rows.append({**key, "fate": fate, "messages": n,
                              "fraction": n / total if total else math.nan})  # fmt: skip
         return _frame(rows, keys)
-    fcols = [f"messages_{f}" for f in FATES]
-    missing = [c for c in fcols if c not in runs.columns]
+    other = {"messages_sent", "messages_per_episode"}
+    fates = [*FATES, *sorted(c.removeprefix("messages_") for c in runs.columns
+                             if c.startswith("messages_") and c not in other
+                             and c.removeprefix("messages_") not in FATES)]  # fmt: skip
+    missing = [f"messages_{f}" for f in FATES if f"messages_{f}" not in runs.columns]
     rows = []
     for key, g in _groups(usable, cols):
-        present = {f: int(g[f"messages_{f}"].sum()) for f in FATES if f"messages_{f}" in g}
+        present = {f: int(g[f"messages_{f}"].sum()) for f in fates if f"messages_{f}" in g}
         total = sum(present.values())
         for fate, n in present.items():
             rows.append({**key, "fate": fate, "messages": n,

@@ -1,0 +1,192 @@
+"""A GIF of one run: cells, vehicles, help-protocol messages and FSM states over time.
+
+Each frame is one timeseries sample (DESIGN section 5; frames are subsampled evenly to at
+most ``max_frames``): the region with density shading and static obstacles, the bounded
+Voronoi cells of the live vehicles at that instant (eq. 1), each vehicle with its recent
+trail and its goal (the centroid of its cell, Section II.C, as a star), its FSM state
+from the timeseries ``state`` column (Section IV, Figure 2) written next to it, a red
+ring while an injected fault is in force (from the events, when given), and the
+messages of the `messages` table in flight during the frame's interval, ``[t_send,
+t_deliver]`` (a dropped message is drawn at its send instant only) as arrows from sender
+to receiver, coloured by kind, dashed when the message was not delivered.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only: no display on CI machines
+import matplotlib.pyplot as plt
+import numpy as np
+import pandas as pd
+from matplotlib.animation import PillowWriter
+from matplotlib.lines import Line2D
+
+from analysis.plots import _draw_region, controller_state
+from desim.geometry import voronoi_cells
+
+if TYPE_CHECKING:
+    from desim.config import Scenario
+
+__all__ = ["animate_run", "frame_times"]
+
+_KIND_COLOURS = {
+    "Request": "tab:red",
+    "Response": "tab:orange",
+    "Offer": "tab:purple",
+    "Accept": "tab:green",
+    "Decline": "tab:brown",
+    "Beacon": "0.75",
+}
+_TRAIL = 6  # samples of trail behind each vehicle
+
+
+def frame_times(times: np.ndarray, max_frames: int) -> np.ndarray:
+    """At most ``max_frames`` of the sorted distinct sample ``times``, evenly spaced,
+    first and last always included."""
+    if isinstance(max_frames, bool) or not isinstance(max_frames, int) or max_frames < 1:
+        raise ValueError(f"max_frames must be an integer >= 1, got {max_frames!r}")
+    t = np.unique(np.asarray(times, dtype=float))
+    if len(t) <= max_frames:
+        return t
+    idx = np.unique(np.round(np.linspace(0, len(t) - 1, max_frames)).astype(int))
+    return t[idx]
+
+
+def _in_window(messages: pd.DataFrame, t0: float, t1: float) -> pd.DataFrame:
+    """Messages whose flight [t_send, t_deliver] meets the window (t0, t1]."""
+    if not len(messages):
+        return messages
+    end = messages["t_deliver"].astype("float64").to_numpy()
+    send = messages["t_send"].to_numpy(float)
+    end = np.where(np.isnan(end), send, end)  # never delivered: shown when sent
+    return messages[(send <= t1) & (end > t0)]
+
+
+def animate_run(
+    scenario: Scenario,
+    tables: dict[str, pd.DataFrame],
+    gif_path: str | Path,
+    *,
+    max_frames: int = 120,
+    fps: int = 8,
+    show_beacons: bool = False,
+) -> Path:
+    """Write a GIF of one run to ``gif_path`` (see module docstring).
+
+    Parameters
+    ----------
+    scenario : the run's scenario (region, density, obstacles).
+    tables : the run's tables as ``RunResult.tables()`` returns them (``timeseries``
+        required; ``messages`` optional).
+    gif_path : the file to write (parent directories are created).
+    max_frames : frame budget (<= 120 keeps files small).
+    fps : frames per second of the GIF.
+    show_beacons : also draw position beacons (off: they would hide the protocol).
+
+    Returns
+    -------
+    The path written.
+    """
+    ts = tables.get("timeseries")
+    if ts is None or not len(ts):
+        raise ValueError("tables['timeseries'] is empty: record the run with timeseries on")
+    if isinstance(fps, bool) or not isinstance(fps, int) or fps < 1:
+        raise ValueError(f"fps must be an integer >= 1, got {fps!r}")
+    msgs = tables.get("messages")
+    msgs = msgs if msgs is not None else pd.DataFrame(columns=["kind", "t_send", "t_deliver"])
+    if len(msgs) and not show_beacons:
+        msgs = msgs[msgs["kind"].astype(str) != "Beacon"]
+    times = frame_times(ts["t"].to_numpy(), max_frames)
+    ts = ts.sort_values(["t", "vehicle"])
+    by_t = {float(t): g for t, g in ts.groupby("t")}
+    all_t = np.array(sorted(by_t))
+    region = scenario.region.array()
+    n = int(ts["vehicle"].max()) + 1
+    colours = plt.get_cmap("tab10")
+
+    # Static layers (region, obstacles, legend) are drawn once and each frame only swaps
+    # its own artists; fixed margins instead of a layout engine: re-running constrained
+    # layout every frame tripled the drawing time (measured).
+    fig, ax = plt.subplots(figsize=(6.4, 6.4))
+    fig.subplots_adjust(left=0.11, right=0.97, bottom=0.09, top=0.93)
+    _draw_region(ax, scenario)
+    ax.set_xlabel("x (region units)")
+    ax.set_ylabel("y (region units)")
+    handles = [
+        Line2D([], [], color=c, lw=1.4, label=kind)
+        for kind, c in _KIND_COLOURS.items()
+        if show_beacons or kind != "Beacon"
+    ]
+    handles += [Line2D([], [], color="k", ls="--", lw=1.4, label="not delivered"),
+                Line2D([], [], marker="*", color="w", mfc="0.5", mec="k", ms=11,
+                       label="goal (centroid)"),
+                Line2D([], [], marker="o", color="w", mfc="none", mec="tab:red", ms=11, mew=2,
+                       label="fault injected")]  # fmt: skip
+    ax.legend(handles=handles, loc="upper right", fontsize=7, framealpha=0.8)
+    dynamic: list = []
+    events = tables.get("events")
+    faulty = np.zeros((n, len(times)), dtype=bool)  # an injected fault in force
+    if events is not None and len(events):
+        for v in range(n):
+            faulty[v] = controller_state(events, v, times) == 0.0
+
+    def draw(k: int) -> None:
+        for artist in dynamic:
+            artist.remove()
+        dynamic.clear()
+        t = float(times[k])
+        now = by_t[t]
+        pos = now[["x", "y"]].to_numpy(float)
+        states = now["state"].astype(str).to_numpy()
+        alive = states != "dead"
+        cells = voronoi_cells(pos, region, np.flatnonzero(alive))
+        for cell in cells:
+            if len(cell):
+                c = np.vstack([cell, cell[:1]])
+                dynamic.extend(ax.plot(c[:, 0], c[:, 1], color="tab:blue", lw=0.7, alpha=0.6))
+        past = all_t[(all_t <= t)][-_TRAIL:]
+        trail = ts[ts["t"].isin(past)]
+        goals = now[["goal_x", "goal_y"]].to_numpy(float)
+        for v in range(n):
+            col = colours(v % 10)
+            tr = trail[trail["vehicle"] == v]
+            dynamic.extend(ax.plot(tr["x"], tr["y"], color=col, lw=1.2, alpha=0.6))
+            x, y = pos[v]
+            if faulty[v, k]:
+                dynamic.extend(ax.plot(x, y, "o", mfc="none", mec="tab:red", ms=15, mew=2))
+            if alive[v]:
+                dynamic.extend(ax.plot(x, y, "o", color=col, ms=9, mec="k"))
+                dynamic.extend(ax.plot(*goals[v], "*", color=col, ms=11, mec="k"))
+            else:
+                dynamic.extend(ax.plot(x, y, "x", color="0.3", ms=10, mew=2))
+            dynamic.append(ax.annotate(
+                f"{v}: {states[v]}", (x, y), xytext=(6, 6), textcoords="offset points",
+                fontsize=7, bbox={"fc": "white", "alpha": 0.7, "lw": 0},
+            ))  # fmt: skip
+        t0 = float(times[k - 1]) if k else -np.inf
+        for m in _in_window(msgs, t0, t).itertuples(index=False):
+            s, d = int(m.src), int(m.dst)
+            if not (0 <= s < n and 0 <= d < n):
+                continue
+            delivered = not pd.isna(m.t_deliver)
+            dynamic.append(ax.annotate(
+                "", xy=pos[d], xytext=pos[s],
+                arrowprops={"arrowstyle": "->", "color": _KIND_COLOURS.get(str(m.kind), "k"),
+                            "lw": 1.4, "ls": "-" if delivered else "--", "alpha": 0.85},
+            ))  # fmt: skip
+        cost = float(now["cost"].iloc[0]) if "cost" in now else float("nan")
+        ax.set_title(f"{scenario.name}   t = {t:6.2f} s   J = {cost:.5f}")
+
+    path = Path(gif_path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    writer = PillowWriter(fps=fps)
+    with writer.saving(fig, str(path), dpi=80):
+        for k in range(len(times)):
+            draw(k)
+            writer.grab_frame()
+    plt.close(fig)
+    return path
