@@ -22,6 +22,7 @@ STREAM_IDS: dict[str, int] = {
     "noise": 3,
     "phase": 4,
     "protocol": 5,
+    "swarm": 6,  # sweep plan-time draws (random factors, swarm features)
     "vehicle": 1000,  # vehicle i uses 1000 + i
 }
 

@@ -4,5 +4,6 @@ Public API: :func:`load` a built-in name or TOML path into a :class:`desim.confi
 """
 
 from scenarios.loader import ScenarioError, builtin_names, load
+from scenarios.runner import sweep
 
-__all__ = ["ScenarioError", "builtin_names", "load"]
+__all__ = ["ScenarioError", "builtin_names", "load", "sweep"]

@@ -96,6 +96,57 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from scenarios.loader import ScenarioError
+    from scenarios.runner import SweepInterrupted, run_sweep
+    from scenarios.sweep import load_spec
+
+    try:
+        spec, _ = load_spec(args.spec)
+        out = Path(args.out) if args.out else Path("out") / spec.name
+        report = run_sweep(
+            args.spec,
+            out,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            dask_local=args.dask_local,
+            resume=args.resume,
+            limit=args.limit,
+            progress=not args.no_progress,
+        )
+    except ScenarioError as exc:
+        raise BadInput(str(exc)) from None
+    except SweepInterrupted as exc:
+        print(f"desim sweep: {exc}", file=sys.stderr)
+        return 130
+    rate = report.ran / report.wall_s if report.wall_s > 0 else 0.0
+    print(
+        f"sweep {report.name}: {report.complete} of {report.planned} runs complete "
+        f"({report.ran} run now, {rate:.1f} runs/s): ok {report.ok}, error {report.error}, "
+        f"violation {report.violation}"
+    )
+    for run_id, error in report.errors[:3]:
+        print(f"  run {run_id} error: {error}  (replay: desim replay {out} {run_id})")
+    if report.remaining:
+        print(f"{report.remaining} runs remain; resume with: {report.resume_command()} --resume")
+    print(f"dataset written to {out}/")
+    return EXIT_FOUND if (report.error or report.violation) else EXIT_OK
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from scenarios.loader import ScenarioError
+    from scenarios.replay import replay
+
+    try:
+        report = replay(args.dir, args.run_id, plot=args.plot)
+    except ScenarioError as exc:
+        raise BadInput(str(exc)) from None
+    print(report.summary())
+    if args.plot and report.result is not None:
+        print(f"figure written to {Path(args.dir) / f'replay-run-{args.run_id}.png'}")
+    return EXIT_OK if report.ok else EXIT_FOUND
+
+
 def cmd_protocol_diagram(args: argparse.Namespace) -> int:
     from protocol.diagram import render
 
@@ -139,6 +190,32 @@ def _parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("scenarios", help="list the built-in scenarios")
     s.set_defaults(fn=cmd_scenarios)
+
+    w = sub.add_parser("sweep", help="run a Monte Carlo sweep into a Parquet dataset")
+    w.add_argument("spec", help="built-in sweep name or sweep TOML path")
+    w.add_argument("--out", help="dataset directory (default out/<sweep name>)")
+    engine = w.add_mutually_exclusive_group()
+    engine.add_argument(
+        "--workers",
+        type=_nonneg_int,
+        help="local worker processes (default: the cores; 0 = in this process)",
+    )
+    engine.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler tcp://host:port")
+    engine.add_argument(
+        "--dask-local", type=_pos_int, metavar="N", help="start a loopback Dask cluster of N"
+    )
+    w.add_argument("--resume", action="store_true", help="complete an existing dataset")
+    w.add_argument(
+        "--limit", type=_pos_int, metavar="K", help="run only the next chunks covering K runs"
+    )
+    w.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    w.set_defaults(fn=cmd_sweep)
+
+    rp = sub.add_parser("replay", help="re-run one stored run and check its event digest")
+    rp.add_argument("dir", help="a sweep or `desim run` dataset directory")
+    rp.add_argument("run_id", type=_nonneg_int)
+    rp.add_argument("--plot", action="store_true", help="also write a PNG of the replay")
+    rp.set_defaults(fn=cmd_replay)
 
     d = sub.add_parser("protocol-diagram", help="print the help FSM drawn from its table")
     d.add_argument("--variant", choices=["paper", "hardened"], default="paper")

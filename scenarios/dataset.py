@@ -25,7 +25,15 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-__all__ = ["TABLES", "atomic_write_bytes", "clean_temporaries", "write_json", "write_shard"]
+__all__ = [
+    "TABLES",
+    "atomic_write_bytes",
+    "clean_temporaries",
+    "encode_table",
+    "write_json",
+    "write_shard",
+    "write_shard_bytes",
+]
 
 TABLES = ("runs", "events", "timeseries", "detector", "messages")
 _TMP_PREFIX = ".tmp-"
@@ -70,6 +78,26 @@ def write_shard(out: Path, shard: str, frames: dict[str, pd.DataFrame]) -> None:
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, final)
+
+
+def encode_table(table: pd.DataFrame | pa.Table) -> bytes:
+    """One table of one shard as zstd-compressed Parquet bytes.
+
+    Sweep workers encode where they ran (compression then runs in parallel, and a remote
+    Dask worker needs no shared file system); the driver only writes the bytes.
+    """
+    if isinstance(table, pd.DataFrame):
+        table = _to_table(table)
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink, compression="zstd")
+    return sink.getvalue().to_pybytes()
+
+
+def write_shard_bytes(out: Path, shard: str, blobs: dict[str, bytes]) -> None:
+    """Write encoded tables of one shard atomically, `runs` last (see :func:`write_shard`)."""
+    for table in [t for t in TABLES if t != "runs" and t in blobs] + ["runs"]:
+        if table in blobs:
+            atomic_write_bytes(out / table / f"{shard}.parquet", blobs[table])
 
 
 def clean_temporaries(out: Path) -> int:

@@ -1,0 +1,623 @@
+"""Monte Carlo sweep specs and their plans (issue 7; DESIGN sections 4 and 5).
+
+A sweep spec is a TOML document validated into :class:`SweepSpec`: a base scenario (a
+built-in name or a path, relative to the spec file, plus ``set`` overrides), factors,
+replications per point, a root seed and an optional ``swarm`` mode.  A factor is a grid
+(a TOML list: every value is a point) or a random draw (``{dist = "uniform" | "log-uniform"
+| "choice", ...}``).  Grid factors are crossed in the order written; random factors and
+the swarm features are drawn **independently for every run** from that run's own stream,
+so ``replications`` is the number of runs (and of draws) per grid point::
+
+    name = "loss"
+    base = "random"
+    set = ["fleet.count=3", "timing.duration=3"]
+    seed = 7
+    replications = 4
+    [factors]
+    network.loss = [0.0, 0.1]                               # grid: 2 points
+    detector.alpha = { dist = "log-uniform", low = 0.01, high = 0.1 }
+
+Run ``r`` (``r = point * replications + replicate``) uses
+``SeedSequence(root, spawn_key=(r,))`` (DESIGN 4).  Its plan-time draws come from
+children of its ``"swarm"`` stream (key ``(r, STREAM_IDS["swarm"], ...)``), which no
+engine stream uses, so drawing parameters never shifts the simulation's randomness.  The
+plan (run id, point, replicate, parameters as canonical JSON, chunk) is fixed and every
+planned scenario validated before anything runs: a bad spec is a one-line
+:class:`SweepError` and nothing is written.
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import json
+import math
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import pandas as pd
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from desim.config import Scenario
+from desim.rng import STREAM_IDS
+from scenarios.loader import ScenarioError, apply_overrides, load_dict, read_source
+
+__all__ = [
+    "Choice",
+    "LogUniform",
+    "Plan",
+    "PlannedRun",
+    "SwarmSpec",
+    "SweepError",
+    "SweepSpec",
+    "Uniform",
+    "build_scenario",
+    "builtin_sweep_names",
+    "load_spec",
+    "make_plan",
+    "read_spec",
+]
+
+#: Runs per chunk are chosen so one chunk is estimated to take this long.  The fixed cost
+#: of a chunk (task dispatch, Parquet encoding, five fsync-ed files) measured ~60 ms, so it
+#: stays under 1% of a chunk; and one Parquet footer per table per chunk is amortized.
+CHUNK_TARGET_S = 10.0
+#: Estimated engine cost per vehicle per simulated second at a 0.1 s sensing period
+#: (measured: 3 vehicles, 60 s, faults on: ~0.4 s).  Only the chunk size depends on it.
+_COST_PER_VEHICLE_SECOND = 2.5e-3
+_MAX_RUNS = 10_000_000
+
+
+class SweepError(ScenarioError):
+    """Bad sweep input; ``str(err)`` is one line naming field and value."""
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+class Uniform(_Frozen):
+    """``low + (high - low) * u``, ``u ~ U[0, 1)``."""
+
+    dist: Literal["uniform"]
+    low: Finite
+    high: Finite
+
+    @model_validator(mode="after")
+    def _order(self) -> Uniform:
+        if not self.low < self.high:
+            raise ValueError(f"low={self.low} must be below high={self.high}")
+        return self
+
+    def draw(self, rng: np.random.Generator) -> float:
+        return float(self.low + (self.high - self.low) * rng.random())
+
+
+class LogUniform(_Frozen):
+    """``exp(U[log low, log high))`` for positive bounds (rates, thresholds)."""
+
+    dist: Literal["log-uniform"]
+    low: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    high: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+
+    @model_validator(mode="after")
+    def _order(self) -> LogUniform:
+        if not self.low < self.high:
+            raise ValueError(f"low={self.low} must be below high={self.high}")
+        return self
+
+    def draw(self, rng: np.random.Generator) -> float:
+        lo, hi = math.log(self.low), math.log(self.high)
+        return float(math.exp(lo + (hi - lo) * rng.random()))
+
+
+class Choice(_Frozen):
+    """One of ``values`` (any TOML values), with optional relative ``weights``."""
+
+    dist: Literal["choice"]
+    values: list[Any] = Field(min_length=1)
+    weights: list[Annotated[float, Field(gt=0, allow_inf_nan=False)]] | None = None
+
+    @model_validator(mode="after")
+    def _weights(self) -> Choice:
+        if self.weights is not None and len(self.weights) != len(self.values):
+            raise ValueError(
+                f"weights has {len(self.weights)} entries for {len(self.values)} values"
+            )
+        return self
+
+    def draw(self, rng: np.random.Generator) -> Any:
+        p = None if self.weights is None else np.asarray(self.weights) / sum(self.weights)
+        return copy.deepcopy(self.values[int(rng.choice(len(self.values), p=p))])
+
+
+class Grid(_Frozen):
+    """Every value is a point (a plain TOML list, or ``{grid = [...]}``)."""
+
+    grid: list[Any] = Field(min_length=1)
+
+
+Random = Annotated[Uniform | LogUniform | Choice, Field(discriminator="dist")]
+Factor = Grid | Random
+
+
+Range = tuple[Finite, Finite]
+SwarmFeature = Literal["faults", "loss", "burst", "duplication", "partition", "outage", "noise"]
+#: Append only: a feature's index keys its own draw stream.
+SWARM_FEATURES: tuple[str, ...] = (
+    "faults", "loss", "burst", "duplication", "partition", "outage", "noise",
+)  # fmt: skip
+_SWARM_KEYS = {
+    "faults": "faults",
+    "loss": "network.loss",
+    "burst": "network.burst",
+    "duplication": "network.duplication",
+    "partition": "network.partitions",
+    "outage": "network.outages",
+    "noise": "sensing.noise_sigma",
+}
+
+
+class SwarmSpec(_Frozen):
+    """Swarm mode: each run switches every listed feature on with probability ``p``.
+
+    Rates are uniform in the stated ranges; fault, partition and outage windows start
+    uniformly in the first half of the run and last 10-40% of it (a fault is permanent
+    with probability ``permanent``).  A feature left off keeps the base scenario's value.
+    """
+
+    features: list[SwarmFeature] = Field(default_factory=lambda: list(SWARM_FEATURES))
+    p: Annotated[float, Field(ge=0, le=1)] = 0.5
+    max_faults: Annotated[int, Field(ge=1, le=1000)] = 2
+    fault_kinds: list[Literal["navigation", "stuck", "total"]] = Field(
+        default_factory=lambda: ["navigation", "stuck"], min_length=1
+    )
+    permanent: Annotated[float, Field(ge=0, le=1)] = 0.3
+    loss: Range = (0.0, 0.3)
+    duplication: Range = (0.0, 0.1)
+    noise_sigma: Range = (0.0, 0.005)
+    burst_p_good_to_bad: Range = (0.01, 0.1)
+    burst_p_bad_to_good: Range = (0.2, 0.6)
+
+    @model_validator(mode="after")
+    def _ranges(self) -> SwarmSpec:
+        if len(set(self.features)) != len(self.features):
+            raise ValueError(f"features has duplicates: {self.features!r}")
+        for name in ("loss", "duplication", "noise_sigma", "burst_p_good_to_bad"):
+            lo, hi = getattr(self, name)
+            if not 0 <= lo <= hi:
+                raise ValueError(f"{name}=({lo}, {hi}) must satisfy 0 <= low <= high")
+        lo, hi = self.burst_p_bad_to_good
+        if not 0 < lo <= hi:
+            raise ValueError(f"burst_p_bad_to_good=({lo}, {hi}) must satisfy 0 < low <= high")
+        return self
+
+    def keys(self) -> set[str]:
+        """Scenario fields this mode may set (a factor may not set them too)."""
+        return {_SWARM_KEYS[f] for f in self.features}
+
+
+def _swarm_rng(root: int, run_id: int, *tail: int) -> np.random.Generator:
+    seq = np.random.SeedSequence(root, spawn_key=(run_id, STREAM_IDS["swarm"], *tail))
+    return np.random.Generator(np.random.PCG64(seq))
+
+
+def draw_swarm(
+    spec: SwarmSpec, scenario: Scenario, root: int, run_id: int
+) -> tuple[dict[str, Any], list[str]]:
+    """Run ``run_id``'s swarm draws: ``({dotted key: value}, [features on])``.
+
+    On/off flags come from one stream (one draw per known feature, listed or not, so
+    listing a feature never shifts another's flag); each feature's values from its own.
+    """
+    flags = _swarm_rng(root, run_id, 1).random(len(SWARM_FEATURES)) < spec.p
+    n, duration = scenario.fleet.size, scenario.timing.duration
+    out: dict[str, Any] = {}
+    on: list[str] = []
+
+    def window(rng: np.random.Generator) -> tuple[float, float]:
+        start = float(rng.uniform(0.0, 0.5 * duration))
+        return start, start + float(rng.uniform(0.1, 0.4)) * duration
+
+    for index, feature in enumerate(SWARM_FEATURES):
+        if feature not in spec.features or not flags[index] or (feature == "partition" and n < 2):
+            continue
+        rng = _swarm_rng(root, run_id, 2, index)
+        on.append(feature)
+        if feature == "faults":
+            faults = []
+            for _ in range(int(rng.integers(1, spec.max_faults + 1))):
+                vehicle = int(rng.integers(n))
+                kind = spec.fault_kinds[int(rng.integers(len(spec.fault_kinds)))]
+                start, end = window(rng)
+                permanent = rng.random() < spec.permanent
+                faults.append(
+                    {"vehicle": vehicle, "kind": kind, "start": start}
+                    | ({} if permanent else {"end": end})
+                )
+            out["faults"] = faults
+        elif feature == "partition":
+            start, end = window(rng)
+            members = sorted(int(v) for v in rng.permutation(n)[: int(rng.integers(1, n))])
+            out["network.partitions"] = [{"start": start, "end": end, "groups": [members]}]
+        elif feature == "outage":
+            start, end = window(rng)
+            out["network.outages"] = [{"vehicle": int(rng.integers(n)), "start": start, "end": end}]
+        elif feature == "burst":
+            out["network.burst"] = {
+                "p_good_to_bad": float(rng.uniform(*spec.burst_p_good_to_bad)),
+                "p_bad_to_good": float(rng.uniform(*spec.burst_p_bad_to_good)),
+            }
+        else:
+            lo, hi = {"loss": spec.loss, "duplication": spec.duplication}.get(
+                feature, spec.noise_sigma
+            )
+            out[_SWARM_KEYS[feature]] = float(rng.uniform(lo, hi))
+    return out, on
+
+
+class RecordingSpec(_Frozen):
+    """Recording overrides applied to every run (decimate or drop the timeseries)."""
+
+    timeseries: bool | None = None
+    interval: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
+    detector: bool | None = None
+    messages: bool | None = None
+
+
+class SweepSpec(_Frozen):
+    """A validated sweep specification (issue 7, item 1)."""
+
+    name: str = "sweep"
+    description: str = ""
+    base: str = Field(min_length=1)
+    set: list[str] = Field(default_factory=list)
+    seed: Annotated[int, Field(ge=0)]
+    replications: Annotated[int, Field(ge=1, le=_MAX_RUNS)] = 1
+    baseline: bool = True
+    chunk_size: Annotated[int, Field(ge=1, le=100_000)] | None = None
+    recording: RecordingSpec = Field(default_factory=RecordingSpec)
+    factors: dict[str, Factor] = Field(default_factory=dict)
+    swarm: SwarmSpec | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _flatten_factors(cls, data: Any) -> Any:
+        # TOML turns `network.loss = [...]` into nested tables; a list, or a table with
+        # `dist` or `grid`, ends a factor's dotted name.
+        if not isinstance(data, dict) or not isinstance(data.get("factors"), dict):
+            return data
+        flat: dict[str, Any] = {}
+
+        def walk(prefix: str, node: dict[str, Any]) -> None:
+            for key, value in node.items():
+                name = f"{prefix}.{key}" if prefix else key
+                if isinstance(value, list):
+                    flat[name] = {"grid": value}
+                elif isinstance(value, dict) and not ({"dist", "grid"} & value.keys()):
+                    walk(name, value)
+                else:
+                    flat[name] = value
+
+        walk("", data["factors"])
+        return {**data, "factors": flat}
+
+    @model_validator(mode="after")
+    def _consistent(self) -> SweepSpec:
+        if self.swarm is not None:
+            clash = sorted(set(self.factors) & set(self.swarm.keys()))
+            if clash:
+                raise ValueError(f"factor {clash[0]!r} is also drawn by swarm mode")
+        points = math.prod(len(f.grid) for f in self.factors.values() if isinstance(f, Grid))
+        if points * self.replications > _MAX_RUNS:
+            raise ValueError(
+                f"{points} points x {self.replications} replications exceed {_MAX_RUNS} runs"
+            )
+        return self
+
+    @property
+    def grid_keys(self) -> list[str]:
+        return [k for k, f in self.factors.items() if isinstance(f, Grid)]
+
+    @property
+    def random_keys(self) -> list[str]:
+        return sorted(k for k, f in self.factors.items() if not isinstance(f, Grid))
+
+
+@dataclass(frozen=True)
+class PlannedRun:
+    """One row of the plan: run ``run_id`` = ``point * replications + replicate``."""
+
+    run_id: int
+    point: int
+    replicate: int
+    params: str  # canonical JSON object {dotted key: value} applied to the base scenario
+    swarm: str | None  # comma-separated swarm features switched on (None: no swarm mode)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The fixed plan of a sweep: every run's parameters, seed and chunk.
+
+    Attributes
+    ----------
+    spec : the validated spec.
+    base : the base scenario table after ``set`` and ``recording`` overrides (JSON-able).
+    runs : tuple of :class:`PlannedRun`, in run id order (length ``planned``).
+    chunk_size : runs per chunk; chunk ``c`` holds run ids ``[c * size, (c + 1) * size)``.
+    columns : ``(dotted name, type)`` of the flattened parameters over all planned runs
+        (type ``bool``, ``int64``, ``float64`` or ``string``), so every shard of the
+        `runs` table has one schema even when runs differ in which optional fields exist.
+    """
+
+    spec: SweepSpec
+    base: dict[str, Any]
+    base_label: str
+    runs: tuple[PlannedRun, ...]
+    chunk_size: int
+    columns: tuple[tuple[str, str], ...] = ()  # flattened parameter columns and their types
+
+    @property
+    def root_seed(self) -> int:
+        return self.spec.seed
+
+    @property
+    def planned(self) -> int:
+        return len(self.runs)
+
+    @property
+    def n_chunks(self) -> int:
+        return -(-self.planned // self.chunk_size)
+
+    def chunk_runs(self, chunk: int) -> tuple[PlannedRun, ...]:
+        return self.runs[chunk * self.chunk_size : (chunk + 1) * self.chunk_size]
+
+    def frame(self) -> pd.DataFrame:
+        """The plan as the ``plan.parquet`` table (one row per run)."""
+        return pd.DataFrame(
+            {
+                "run_id": pd.Series([r.run_id for r in self.runs], dtype="int64"),
+                "point": pd.Series([r.point for r in self.runs], dtype="int64"),
+                "replicate": pd.Series([r.replicate for r in self.runs], dtype="int64"),
+                "chunk": pd.Series([r.run_id // self.chunk_size for r in self.runs], dtype="int64"),
+                "seed": pd.Series([self.root_seed] * self.planned, dtype="int64"),
+                "params": pd.Series([r.params for r in self.runs], dtype="string"),
+                "swarm": pd.Series([r.swarm for r in self.runs], dtype="string"),
+            }
+        )
+
+    def digest(self) -> str:
+        """SHA-256 of the base scenario, the chunk size and every planned row."""
+        h = hashlib.sha256(json.dumps(self.base, sort_keys=True).encode())
+        h.update(f"|{self.root_seed}|{self.chunk_size}\n".encode())
+        for r in self.runs:
+            h.update(f"{r.run_id}|{r.point}|{r.replicate}|{r.params}|{r.swarm}\n".encode())
+        return h.hexdigest()
+
+
+def builtin_sweep_names() -> list[str]:
+    """Names of the built-in sweep specs (files of ``scenarios/builtin/sweeps``)."""
+    root = resources.files("scenarios") / "builtin" / "sweeps"
+    if not root.is_dir():
+        return []
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
+
+
+def read_spec(name_or_path: str | Path) -> tuple[dict[str, Any], str, Path | None]:
+    """The raw TOML table of a built-in sweep name or path, a label, and its directory."""
+    text_name = str(name_or_path)
+    if text_name in builtin_sweep_names():
+        res = resources.files("scenarios") / "builtin" / "sweeps" / f"{text_name}.toml"
+        text, label, where = res.read_text(), text_name, None
+    else:
+        path = Path(name_or_path)
+        if not path.is_file():
+            names = ", ".join(builtin_sweep_names()) or "none"
+            raise SweepError(
+                f"sweep {text_name!r}: not a built-in sweep ({names}) nor an existing file"
+            )
+        text, label, where = path.read_text(), str(path), path.parent
+    try:
+        return tomllib.loads(text), label, where
+    except tomllib.TOMLDecodeError as exc:
+        raise SweepError(f"{label}: invalid TOML: {exc}") from None
+
+
+def _one_line(exc: ValidationError, label: str) -> str:
+    err = exc.errors()[0]
+    loc = ".".join(str(p) for p in err["loc"]) or "sweep"
+    msg = err["msg"].removeprefix("Value error, ")
+    value = err.get("input")
+    shown = "" if isinstance(value, dict) else f" (got {value!r})"
+    more = f" [+{len(exc.errors()) - 1} more]" if len(exc.errors()) > 1 else ""
+    return f"{label}: {loc}: {msg}{shown}{more}".replace("\n", " ")
+
+
+def load_spec(
+    source: str | Path | dict[str, Any], label: str = "sweep"
+) -> tuple[SweepSpec, Path | None]:
+    """Validate a spec (built-in name, TOML path or table); returns it and its directory."""
+    where: Path | None = None
+    if isinstance(source, dict):
+        data = source
+    else:
+        data, label, where = read_spec(source)
+    try:
+        return SweepSpec.model_validate(data), where
+    except ValidationError as exc:
+        raise SweepError(_one_line(exc, label)) from None
+
+
+def _set_path(data: dict[str, Any], dotted: str, value: Any) -> None:
+    """Set ``dotted`` (``a.b``, list items by index ``faults.0.start``) to ``value``."""
+    parts = dotted.split(".")
+    if not all(parts):
+        raise ValueError(f"empty component in {dotted!r}")
+    node: Any = data
+    for depth, part in enumerate(parts):
+        last = depth == len(parts) - 1
+        if isinstance(node, list):
+            if not part.isdigit() or int(part) >= len(node):
+                raise ValueError(f"{dotted}: no list item {'.'.join(parts[: depth + 1])}")
+            if last:
+                node[int(part)] = copy.deepcopy(value)
+            else:
+                node = node[int(part)]
+        elif isinstance(node, dict):
+            if last:
+                node[part] = copy.deepcopy(value)
+            else:
+                node = node.setdefault(part, {})
+        else:
+            raise ValueError(f"{dotted}: {'.'.join(parts[:depth])} is not a table")
+
+
+def build_scenario(base: dict[str, Any], params: dict[str, Any] | str, label: str) -> Scenario:
+    """The scenario of one run: ``base`` with ``params`` applied in key order, validated."""
+    values = json.loads(params) if isinstance(params, str) else params
+    data = copy.deepcopy(base)
+    try:
+        for key in sorted(values):  # prefixes first: `network` before `network.loss`
+            _set_path(data, key, values[key])
+    except ValueError as exc:
+        raise SweepError(f"{label}: {exc}") from None
+    return load_dict(data, label)
+
+
+def _canon(params: dict[str, Any]) -> str:
+    return json.dumps(params, sort_keys=True, separators=(",", ":"), allow_nan=False)
+
+
+def _key_id(name: str) -> int:
+    # A stable 32-bit id per factor name (not hash(): salted per process).
+    return int.from_bytes(hashlib.sha256(name.encode()).digest()[:4], "big")
+
+
+def _factor_rng(root: int, run_id: int, name: str) -> np.random.Generator:
+    seq = np.random.SeedSequence(root, spawn_key=(run_id, STREAM_IDS["swarm"], 0, _key_id(name)))
+    return np.random.Generator(np.random.PCG64(seq))
+
+
+def estimate_run_seconds(scenario: Scenario, baseline: bool) -> float:
+    """A deterministic, rough engine cost model used only to size chunks."""
+    steps = scenario.timing.duration * 0.1 / scenario.timing.sensing_period
+    cost = _COST_PER_VEHICLE_SECOND * max(scenario.fleet.size, 1) * steps
+    return cost * (2.0 if baseline and scenario.help else 1.0)
+
+
+def auto_chunk_size(planned: int, run_seconds: float) -> int:
+    """Runs per chunk: about :data:`CHUNK_TARGET_S` of work, at least 16 chunks if possible."""
+    size = max(1, math.ceil(CHUNK_TARGET_S / max(run_seconds, 1e-6)))
+    # Enough chunks to balance a few workers and to keep resume granularity useful.
+    return max(1, min(size, math.ceil(planned / 16)))
+
+
+def make_plan(spec: SweepSpec, where: Path | None = None, label: str | None = None) -> Plan:
+    """Resolve the base scenario, draw every run's parameters and validate each run.
+
+    Parameters
+    ----------
+    spec : the validated spec.
+    where : directory a relative ``base`` path is resolved against (the spec's own).
+    """
+    label = label or spec.name
+    base_src: str | Path = spec.base
+    if where is not None and not Path(spec.base).is_absolute():
+        candidate = where / spec.base
+        if candidate.is_file():
+            base_src = candidate
+    try:
+        base, base_label = read_source(base_src)
+        apply_overrides(base, list(spec.set), base_label)
+        rec = {k: v for k, v in spec.recording.model_dump().items() if v is not None}
+        if rec:
+            base.setdefault("recording", {}).update(rec)
+        base_sc = load_dict(base, f"{label}: base {base_label}")
+    except SweepError:
+        raise
+    except ScenarioError as exc:
+        raise SweepError(f"{label}: base: {exc}") from None
+    base = base_sc.model_dump(mode="json")  # resolved, so sweep.json is self-contained
+    grid_keys, random_keys = spec.grid_keys, spec.random_keys
+    grids = [spec.factors[k].grid for k in grid_keys]  # type: ignore[union-attr]
+    runs: list[PlannedRun] = []
+    cache: dict[str, Scenario] = {}
+    types: dict[str, str | None] = {}
+    typed: set[str] = set()
+    R = spec.replications
+    for point, combo in enumerate(itertools.product(*grids)):
+        for rep in range(R):
+            r = point * R + rep
+            params: dict[str, Any] = dict(zip(grid_keys, combo, strict=True))
+            for key in random_keys:
+                params[key] = spec.factors[key].draw(_factor_rng(spec.seed, r, key))  # type: ignore[union-attr]
+            sc = _validated(base, params, cache, f"{label}: run {r}")
+            features: str | None = None
+            if spec.swarm is not None:
+                extra, on = draw_swarm(spec.swarm, sc, spec.seed, r)
+                params.update(extra)
+                features = ",".join(on)
+                sc = _validated(base, params, cache, f"{label}: run {r} (swarm)")
+            text = _canon(params)
+            if text not in typed:
+                typed.add(text)
+                _merge_types(types, sc.flat())
+            runs.append(PlannedRun(r, point, rep, text, features))
+    size = spec.chunk_size or auto_chunk_size(
+        len(runs), estimate_run_seconds(base_sc, spec.baseline)
+    )
+    columns = tuple((k, t or "string") for k, t in types.items() if k not in _IDENTITY)
+    return Plan(spec, base, base_label, tuple(runs), size, columns)
+
+
+_IDENTITY = frozenset({"name", "seed", "description"})  # as desim.engine: not parameters
+
+
+def _type_of(value: Any) -> str | None:
+    if value is None:
+        return None
+    if isinstance(value, bool):
+        return "bool"
+    if isinstance(value, int):
+        return "int64"
+    if isinstance(value, float):
+        return "float64"
+    return "string"
+
+
+def _merge_types(types: dict[str, str | None], flat: dict[str, Any]) -> None:
+    for key, value in flat.items():
+        new, old = _type_of(value), types.get(key)
+        if key not in types or old is None:
+            types[key] = new
+        elif new is not None and new != old:
+            types[key] = "float64" if {new, old} == {"int64", "float64"} else "string"
+
+
+def _validated(
+    base: dict[str, Any], params: dict[str, Any], cache: dict[str, Scenario], label: str
+) -> Scenario:
+    try:
+        key = _canon(params)
+    except ValueError:
+        raise SweepError(f"{label}: a parameter is not finite: {params!r}") from None
+    sc = cache.get(key)
+    if sc is None:
+        shown = ", ".join(f"{k}={v!r}" for k, v in params.items())
+        try:
+            sc = build_scenario(base, params, f"{label} [{shown}]" if shown else label)
+        except SweepError:
+            raise
+        except ScenarioError as exc:
+            raise SweepError(str(exc)) from None
+        if len(cache) < 4096:  # grid-only sweeps repeat points; random ones rarely do
+            cache[key] = sc
+    return sc
