@@ -127,7 +127,13 @@ def simulate(
         "final_cost": final_cost,
     }
     run.update(run_outcomes(world, frames["events"], messages))
-    if baseline and help_enabled and scenario.help:
+    oracle = scenario.sensing.knowledge == "oracle"
+    if baseline and help_enabled and scenario.help and oracle and world.waypoints_set == 0:
+        # The protocol never redirected a vehicle, and (with oracle knowledge, where no
+        # beacon shares the channel's random stream) it touches the physical world only
+        # through waypoints: the no-help run of this seed is this very trajectory.
+        run["no_help_final_cost"] = final_cost
+    elif baseline and help_enabled and scenario.help:
         base = simulate(
             scenario, seed, run_id=run_id, seed_sequence=seq, baseline=False, help_enabled=False
         )

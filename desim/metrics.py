@@ -23,7 +23,7 @@ import pandas as pd
 if TYPE_CHECKING:
     from desim.world import World
 
-__all__ = ["detection_outcomes", "run_outcomes"]
+__all__ = ["detection_outcomes", "protocol_outcomes", "run_outcomes"]
 
 
 def detection_outcomes(events: pd.DataFrame, window: float, duration: float) -> dict[str, object]:
@@ -66,6 +66,51 @@ def detection_outcomes(events: pd.DataFrame, window: float, duration: float) -> 
         "detections": len(det),
         "false_alarms": false_alarms,
         "missed_detections": missed,
+    }
+
+
+def protocol_outcomes(events: pd.DataFrame, messages: pd.DataFrame) -> dict[str, object]:
+    """Help-episode figures from the recorded FSM transitions (seed Section IV).
+
+    An episode is opened by a requester's ``SendingRequest`` transition.  It *succeeded*
+    if at least one helper entered ``MovingToWaypoint`` for it; otherwise it was
+    *declined* if the requester received a Decline, *timed out* if its reply timer
+    fired, and otherwise had *no candidate* (every response early-rejected, or none).
+    ``max_helpers_per_episode`` above 1 means two vehicles headed for one p*.
+    """
+    tr = events[events["kind"] == "transition"]
+    req = tr[tr["role"] == "requester"]
+    started = req[req["from_state"] == "SendingRequest"]
+    episodes = [int(e) for e in started["episode"].dropna().unique()]
+    moving = tr[(tr["to_state"] == "MovingToWaypoint") & (tr["from_state"] != "MovingToWaypoint")]
+    per_ep = moving.groupby("episode")["vehicle"].nunique() if len(moving) else pd.Series(dtype=int)
+    succeeded = declined = timed_out = no_candidate = 0
+    resolution: list[float] = []
+    for e in episodes:
+        mine = req[req["episode"] == e]
+        t0 = float(mine["t"].min())
+        ends = mine[mine["to_state"].isin(["Waiting", "AcceptingRequests"])]
+        if len(ends):
+            resolution.append(float(ends["t"].min()) - t0)
+        if per_ep.get(e, 0) > 0:
+            succeeded += 1
+        elif (mine["trigger"] == "Decline").any():
+            declined += 1
+        elif (mine["trigger"] == "timeout:reply").any():
+            timed_out += 1
+        else:
+            no_candidate += 1
+    with_ep = messages["episode"].notna().sum() if len(messages) else 0
+    return {
+        "episodes_started": len(episodes),
+        "episodes_succeeded": succeeded,
+        "episodes_declined": declined,
+        "episodes_timed_out": timed_out,
+        "episodes_no_candidate": no_candidate,
+        "helpers_elected": int(per_ep.sum()) if len(per_ep) else 0,
+        "max_helpers_per_episode": int(per_ep.max()) if len(per_ep) else 0,
+        "time_to_resolution_mean": float(np.mean(resolution)) if resolution else math.nan,
+        "messages_per_episode": float(with_ep / len(episodes)) if episodes else math.nan,
     }
 
 

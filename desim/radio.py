@@ -25,9 +25,10 @@ from typing import TYPE_CHECKING
 import numpy as np
 import simpy
 
-import protocol as proto
 from desim.geometry import move_cost_line1, move_cost_line2, neighbours
 from desim.network import Envelope, receive
+from protocol import machine as _machine
+from protocol import messages as proto
 
 if TYPE_CHECKING:
     from desim.world import World
@@ -59,7 +60,7 @@ class ProtocolDriver:
         self.i = i
         self.enabled = enabled
         self.config = world.sc.protocol
-        self.state = proto.initial_state(i, self.config)
+        self.state = _machine.initial_state(i, self.config)
         self.timers: dict[str, tuple[float, object]] = {}  # name -> (deadline, token)
         world.protocol_state[i] = self.state.role_state if enabled else "-"
 
@@ -82,7 +83,7 @@ class ProtocolDriver:
         if not self.enabled:
             return
         w, i = self.world, self.i
-        self.state, actions, transitions = proto.step(self.state, event, self.config)
+        self.state, actions, transitions = _machine.step(self.state, event, self.config)
         for tr in transitions:
             w.rec.event(
                 w.env.now,
@@ -162,8 +163,11 @@ class ProtocolDriver:
         elif isinstance(action, proto.SetWaypoint):
             w.waypoint[i] = np.asarray(action.point, float)
             w.waypoint_reported[i] = False
+            w.waypoints_set += 1
         elif isinstance(action, proto.ClearWaypoint):
             w.waypoint[i] = None
+        elif isinstance(action, proto.Note):
+            pass  # a remark for monitors and logs; no effect on the world
         else:
             raise TypeError(f"vehicle {i}: protocol action {action!r} is not understood")
 

@@ -122,6 +122,7 @@ class World:
         # subscribes when the help protocol runs; the world itself knows no protocol.
         self.listeners: list = []
         self.waypoint_reported = np.zeros(n, dtype=bool)
+        self.waypoints_set = 0  # how often the protocol redirected a vehicle
         self.channel = None  # desim.network.Channel when the run uses the network
         self.monitor = None  # protocol invariant monitor, when enabled
         self.drivers: list = []
