@@ -8,7 +8,8 @@ from the timeseries ``state`` column (Section IV, Figure 2) written next to it, 
 ring while an injected fault is in force (from the events, when given), and the
 messages of the `messages` table in flight during the frame's interval, ``[t_send,
 t_deliver]`` (a dropped message is drawn at its send instant only) as arrows from sender
-to receiver, coloured by kind, dashed when the message was not delivered.
+to receiver, coloured by kind (and bent by kind, so that messages between the same two
+vehicles stay apart), dashed when the message was not delivered.
 """
 
 from __future__ import annotations
@@ -42,6 +43,11 @@ _KIND_COLOURS = {
     "Beacon": "0.75",
 }
 _TRAIL = 6  # samples of trail behind each vehicle
+
+
+def _bend(kind: str) -> float:
+    kinds = list(_KIND_COLOURS)
+    return 0.12 + 0.08 * (kinds.index(kind) if kind in kinds else len(kinds))
 
 
 def frame_times(times: np.ndarray, max_frames: int) -> np.ndarray:
@@ -176,7 +182,10 @@ def animate_run(
             dynamic.append(ax.annotate(
                 "", xy=pos[d], xytext=pos[s],
                 arrowprops={"arrowstyle": "->", "color": _KIND_COLOURS.get(str(m.kind), "k"),
-                            "lw": 1.4, "ls": "-" if delivered else "--", "alpha": 0.85},
+                            "lw": 1.4, "ls": "-" if delivered else "--", "alpha": 0.85,
+                            # bent by kind so a Request and its Response/Decline between
+                            # the same two vehicles stay apart
+                            "connectionstyle": f"arc3,rad={_bend(str(m.kind))}"},
             ))  # fmt: skip
         cost = float(now["cost"].iloc[0]) if "cost" in now else float("nan")
         ax.set_title(f"{scenario.name}   t = {t:6.2f} s   J = {cost:.5f}")

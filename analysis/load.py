@@ -196,11 +196,11 @@ class Dataset:
             return _empty(name, wanted)
         names = dset.schema.names
         cols = None if wanted is None else [c for c in names if c in wanted]
+        if cols is not None and "run_id" not in cols and "run_id" in names:
+            cols = ["run_id", *cols]  # so that the tables can be joined
         if name == "runs":
             flt = self.filters
         else:
-            if cols is not None and "run_id" not in cols and "run_id" in names:
-                cols = ["run_id", *cols]  # so the table can be joined to `runs`
             keep = self._complete_runs()
             flt = None if keep is None else ds.field("run_id").isin(keep)
         if extra is not None:
@@ -210,7 +210,7 @@ class Dataset:
 
     def _complete_runs(self) -> pa.Array | None:
         """run_ids present in `runs` (after filters); None when `runs` has no shard."""
-        if "runs" in self._cache:
+        if "runs" in self._cache and "run_id" in self._cache["runs"]:
             return pa.array(self._cache["runs"]["run_id"].to_numpy(), pa.int64())
         dset = _table_dataset(self.path, "runs")
         if dset is None:
@@ -246,7 +246,7 @@ def load(
     path : the dataset directory (holding ``runs/``, ``events/``, ...).
     tables : tables to read now; the others are read on first access. None: all lazily.
     columns : a list of column names applied to every table (each keeps the names it
-        has, plus ``run_id``), or a mapping ``{table: [columns] or None}``.
+        has), or a mapping ``{table: [columns] or None}``; ``run_id`` is always kept.
     filters : a filter on ``runs`` (a ``pyarrow.dataset`` expression, ``(column, op,
         value)`` tuples ANDed together, or a ``{column: value or [values]}`` mapping);
         the other tables keep only the rows of the selected runs. Dotted parameter names

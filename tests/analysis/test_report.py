@@ -1,0 +1,113 @@
+"""analysis.report.write_report: self-contained, every section, graceful with old data."""
+
+from __future__ import annotations
+
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from analysis.report import write_report
+
+SECTIONS = (
+    "Summary",
+    "Fault detection",
+    "Coverage cost",
+    "Help protocol",
+    "Network: messages by fate",
+    "Violations per property",
+    "Worst runs",
+    "Errors and violations",
+)
+
+
+def _assert_self_contained(text: str) -> None:
+    assert "http://" not in text and "https://" not in text
+    assert "<link" not in text and "<script" not in text and "@import" not in text
+    assert "url(" not in text
+    srcs = re.findall(r"""src\s*=\s*["']?([^"' >]*)""", text)
+    assert srcs, "expected embedded figures"
+    assert all(s.startswith("data:image/png;base64,") for s in srcs), srcs[:3]
+
+
+def test_report_on_a_small_sweep(small_dataset: Path, tmp_path: Path) -> None:
+    out = write_report(small_dataset, tmp_path / "sub" / "report.html")
+    assert out == tmp_path / "sub" / "report.html" and out.is_file()
+    text = out.read_text(encoding="utf-8")
+    _assert_self_contained(text)
+    for title in SECTIONS:
+        assert title in text, title
+    assert "sensing.noise_sigma" in text  # the swept parameter is named and plotted
+    assert text.count("<img") >= 2  # detection and cost against the parameter
+    for rid in range(4):
+        assert f"desim replay {small_dataset} {rid}" in text
+    assert "4 runs (ok: 4)" in text
+    # The protocol and violation sections are skipped with a note, not an error.
+    assert "no protocol columns" in text and "no violations_&lt;property&gt; columns" in text
+    # The summary's mean final cost is the runs table's, to 4 significant digits.
+    runs = pd.concat(pd.read_parquet(f) for f in sorted((small_dataset / "runs").glob("*")))
+    assert f"mean final cost J</td>\n      <td>{runs['final_cost'].mean():.4g}<" in text
+    # Nothing depends on the clock or on the output name: the same bytes again.
+    again = write_report(small_dataset, tmp_path / "again.html").read_bytes()
+    assert again == out.read_bytes()
+
+
+def _augmented(src: Path, dst: Path) -> Path:
+    """The small dataset plus protocol counters, violations and one errored run."""
+    shutil.copytree(src, dst)
+    files = sorted((dst / "runs").glob("*.parquet"))
+    for k, f in enumerate(files):
+        df = pq.read_table(f).to_pandas()
+        df["episodes_started"] = k + 1
+        df["episodes_succeeded"] = k
+        df["time_to_resolution_mean"] = 2.0 + k
+        df["violations_single_helper"] = int(k == 3)
+        pq.write_table(pa.Table.from_pandas(df, preserve_index=False), f)
+    err = pq.read_table(files[0]).to_pandas().iloc[:1].copy()
+    err["run_id"] = 99
+    err["status"] = "error"
+    err["error"] = "ValueError: <boom> & co"
+    for c in ("final_cost", "no_help_final_cost"):
+        err[c] = np.nan
+    pq.write_table(pa.Table.from_pandas(err, preserve_index=False), dst / "runs" / "x.parquet")
+    (dst / "runs" / ".tmp-run-000100.parquet.77").write_bytes(b"partial")
+    return dst
+
+
+def test_report_with_protocol_columns_and_an_error(small_dataset: Path, tmp_path: Path) -> None:
+    d = _augmented(small_dataset, tmp_path / "aug")
+    text = write_report(d, tmp_path / "r.html").read_text(encoding="utf-8")
+    _assert_self_contained(text)
+    assert "no protocol columns" not in text
+    assert "episodes_started" in text and "success_rate (%)" in text
+    assert "single_helper" in text  # the per-property violation table
+    assert f"desim replay {d} 99" in text
+    assert "ValueError: &lt;boom&gt; &amp; co" in text  # escaped, not raw HTML
+    assert "<boom>" not in text
+    assert "5 runs (error: 1, ok: 4)" in text
+
+
+def test_report_without_varying_parameters_shows_distributions(
+    small_dataset: Path, tmp_path: Path
+) -> None:
+    d = tmp_path / "one"
+    for table in ("runs", "events", "timeseries", "detector", "messages"):
+        (d / table).mkdir(parents=True)
+        for f in sorted((small_dataset / table).glob("run-00000[01].parquet")):
+            shutil.copy(f, d / table / f.name)
+    text = write_report(d, tmp_path / "one.html").read_text(encoding="utf-8")
+    assert "no parameter varies" in text
+    assert "<img" in text
+    _assert_self_contained(text)
+
+
+def test_report_of_nothing_is_an_error(tmp_path: Path) -> None:
+    (tmp_path / "empty" / "runs").mkdir(parents=True)
+    with pytest.raises(ValueError, match="dataset_dir"):
+        write_report(tmp_path / "empty", tmp_path / "x.html")
+    assert not (tmp_path / "x.html").exists()
