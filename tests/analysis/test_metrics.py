@@ -43,7 +43,7 @@ def runs() -> pd.DataFrame:
                 np.array([NAN, 4.0]),
                 np.array([NAN]),
                 np.array([100.0] * 9),
-            ],  # fmt: skip
+            ],
             "missed_detections": [0, 0, 1, 1, 9],
             "false_alarms": [1, 0, 2, 3, 50],
             "initial_cost": [2.0, 2.0, 2.0, 2.0, NAN],
