@@ -11,7 +11,7 @@ moments the coverage kernels need (seed Section II.B-C, DESIGN 3.1)::
 * :class:`GaussianMixture` - semi-analytic: after whitening each component, the divergence
   theorem turns the first and second moments into closed-form erf/exp edge integrals and
   the mass into one smooth 1-D integral per edge, done by composite Gauss-Legendre. The
-  relative error of every moment is below ~1e-12 (bound in :class:`GaussianMixture`),
+  measured relative error of every moment is ~1e-13 (bound in :class:`GaussianMixture`),
   uniformly over the region - including cells far in a component's tail, where a 2-D
   quadrature scaled by sigma alone loses all relative accuracy.
 * :class:`CallableDensity` - any vectorized callable: triangle quadrature (degree 9,
@@ -33,7 +33,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from scipy.special import ndtr, roots_jacobi
 
-from desim.polygon import moments_batch, next_index
+from desim.polygon import moments_batch, next_index, ranges
 
 __all__ = ["CallableDensity", "Density", "GaussianMixture", "Uniform", "as_density"]
 
@@ -113,6 +113,7 @@ _GL_P = 12
 _GL_RHO = 8.0
 _GL_C0 = 3.0
 _TINY = 1e-300  # masses below this are subnormal-adjacent and imprecise: reported as 0
+_SMALL_CELL = 0.15  # fan rule when whitened diam * (r_max + 2) <= this (see GaussianMixture)
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(_GL_P)
 
 
@@ -150,18 +151,23 @@ class GaussianMixture:
       so tail cells (mass 1e-100 and below) keep full relative precision.
 
     **Error bound.** Only the 1-D mass integrals are approximated: composite Gauss-Legendre,
-    p = 8 nodes on sub-intervals of whitened length ``δ <= 2 / (r_max + 3)``. Both
-    integrands are analytic in the Bernstein ellipse with parameter ϱ = 4 around each
-    sub-interval (the ellipse reaches ``≈0.53 δ <= 0.27`` off the real axis; the poles
-    ``τ = ±i d_e`` of the split form are at distance ``>= r₀ >= 1``) and there they exceed
-    their size on the sub-interval by at most ``e^{(r_max + 0.6) · 1.56 δ} <= e^{3.2}``.
-    Trefethen's bound (ATAP Thm 19.3) then gives a relative error per sub-interval of at
-    most ``(64/15) e^{3.2} ϱ^{-2p} / (ϱ² - 1) ≈ 2.2e-10`` against ``∫|integrand|``, and
-    ``∫|integrand|`` exceeds the cell mass by at most the cancellation ratio of the two
-    forms (<= ~1e2 for cells larger than 1e-2 whitened units). Measured relative errors
-    are ~1e-15 (tests compare with closed forms on rectangles and with adaptive ``dblquad``).
-    Centroid error is then below ``2 · ε · diam(V)``: far below the 1e-4 the engine needs
-    for any σ, including σ = 0.05 on the unit square.
+    p = 12 nodes on sub-intervals of whitened length ``δ <= min(1, 8 / (r_max + 3))``. On
+    the Bernstein ellipse ϱ = 3 around a sub-interval (it reaches ``<= 0.67 δ`` off the real
+    axis; the poles ``τ = ±i d_e`` of the split form stay ``>= r₀ >= 1`` away) the Gaussian
+    factor exceeds its minimum on the sub-interval by at most
+    ``exp(|τ| δ (a_ϱ + 1)/2 + δ² (b_ϱ² + 1)/8) <= e^{11}`` (``|τ| δ < 8``) and the 1/r²
+    factor by at most ~12 (more, ``~r_max²``, for the unsplit form on large cells), so
+    Trefethen's bound (ATAP Thm 19.3), ``(64/15) K ϱ^{-2p} / (ϱ² - 1)``, caps the relative
+    error per sub-interval at ~1.4e-6 of ``∫|integrand|``. This a-priori bound is crude:
+    measured relative errors are ~1e-13 (tests compare with closed forms on rectangles up
+    to 25 sigma out and with adaptive ``dblquad``). Centroid error is below
+    ``2 ε diam(V)`` for a relative moment error ε: far below the 1e-4 the engine needs for
+    any σ (σ = 0.05 on the unit square: ~1e-12 measured, ~1e-6 guaranteed).
+
+    **Cells tiny against σ** (whitened ``diam · (r_max + 2) <= 0.15``) skip the edge formulas,
+    whose O(1) terms would cancel down to the cell's small mass, and use the degree-9 fan
+    rule of :class:`CallableDensity` instead: by its Taylor bound with ``|D^r φ₂| <= φ₂
+    2^{r/2-1} (r_max + 2)^r`` the relative error there is below ~1e-10.
 
     A cell whose mass underflows (beyond ~38 whitened units from every mean) reports mass 0.
     """
@@ -240,13 +246,21 @@ class GaussianMixture:
         pts = np.asarray(q, dtype=float).reshape(-1, 2)
         out = np.zeros(len(pts))
         for k in range(len(self.weights)):
-            z = (pts - self.means[k]) @ self._inv[k].T
-            norm = self.weights[k] / (_TWO_PI * self._chol[k, 0, 0] * self._chol[k, 1, 1])
-            out += norm * np.exp(-0.5 * np.einsum("ij,ij->i", z, z))
+            out += self._component(k)(pts)
         return out
 
     def moments(self, poly: np.ndarray) -> tuple[float, np.ndarray, float]:
         return _single(self, poly)
+
+    def _component(self, k: int) -> Callable[[np.ndarray], np.ndarray]:
+        inv, mu = self._inv[k], self.means[k]
+        norm = self.weights[k] / (_TWO_PI * self._chol[k, 0, 0] * self._chol[k, 1, 1])
+
+        def phi(q: np.ndarray) -> np.ndarray:
+            z = (q - mu) @ inv.T
+            return norm * np.exp(-0.5 * np.einsum("ij,ij->i", z, z))
+
+        return phi
 
     def cell_moments(
         self, verts: np.ndarray, starts: np.ndarray, about: np.ndarray
@@ -259,21 +273,40 @@ class GaussianMixture:
         second = np.zeros(ncell)
         if ncell == 0:
             return mass, first, second
-        nxt = next_index(starts, len(verts))
+        counts = np.diff(np.append(starts, len(verts)))
         for k in range(len(self.weights)):
-            m, f, s = _whitened_moments((verts - self.means[k]) @ self._inv[k].T, starts, nxt)
+            W = (verts - self.means[k]) @ self._inv[k].T
+            # Cells tiny against σ: the fan rule is exact to ~1e-10 there and, unlike the
+            # edge formulas, does not cancel O(1) edge terms down to the cell's mass.
+            cen = np.repeat(np.add.reduceat(W, starts, axis=0) / counts[:, None], counts, axis=0)
+            rad = np.sqrt(np.maximum.reduceat(((W - cen) ** 2).sum(1), starts))
+            rmax = np.sqrt(np.maximum.reduceat((W**2).sum(1), starts))
+            small = 2.0 * rad * (rmax + 2.0) <= _SMALL_CELL
+            if small.any():
+                idx = np.flatnonzero(small)
+                sv = verts[ranges(starts[idx], counts[idx])]
+                ss = np.cumsum(counts[idx]) - counts[idx]
+                m, f, s = _fan_quadrature(self._component(k), sv, ss, about[idx], 1)
+                mass[idx] += m
+                first[idx] += f
+                second[idx] += s
+            if small.all():
+                continue
+            idx = np.flatnonzero(~small)
+            sel = ranges(starts[idx], counts[idx]) if small.any() else slice(None)
+            bs = np.cumsum(counts[idx]) - counts[idx]
+            m, f, s = _whitened_moments(W[sel], bs, next_index(bs, len(W[sel])))
             L = self._chol[k]
-            b = self.means[k] - about  # (c, 2)
+            b = self.means[k] - about[idx]  # (c', 2)
             lf = f @ L.T
             # tr(L S Lᵀ) with S symmetric 2x2 given as (sxx, sxy, syy)
             g = L.T @ L
             tr = g[0, 0] * s[:, 0] + 2.0 * g[0, 1] * s[:, 1] + g[1, 1] * s[:, 2]
             wk = self.weights[k]
-            mass += wk * m
-            first += wk * (b * m[:, None] + lf)
-            second += wk * (
-                np.einsum("ij,ij->i", b, b) * m + 2.0 * np.einsum("ij,ij->i", b, lf) + tr
-            )
+            mass[idx] += wk * m
+            first[idx] += wk * (b * m[:, None] + lf)
+            bb = np.einsum("ij,ij->i", b, b)
+            second[idx] += wk * (bb * m + 2.0 * np.einsum("ij,ij->i", b, lf) + tr)
         return mass, first, np.maximum(second, 0.0)
 
 
@@ -392,6 +425,47 @@ def _subdivided_rule(m: int) -> tuple[np.ndarray, np.ndarray]:
     return bary, weights
 
 
+def _fan_quadrature(
+    fn: Callable[[np.ndarray], np.ndarray],
+    verts: np.ndarray,
+    starts: np.ndarray,
+    about: np.ndarray,
+    msub: np.ndarray | int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Moments of ``fn`` over flat convex polygons by the subdivided conical-product rule.
+
+    Each polygon is fanned from its vertex mean; fan triangle t is split into ``msub[t]²``
+    sub-triangles. Returns mass (c,), ∫(q - a) fn (c, 2), ∫||q - a||² fn (c,).
+    """
+    ncell = len(starts)
+    counts = np.diff(np.append(starts, len(verts)))
+    cell = np.repeat(np.arange(ncell), counts)
+    apex = np.add.reduceat(verts, starts, axis=0) / counts[:, None]
+    nxt = next_index(starts, len(verts))
+    a, b, c = apex[cell], verts, verts[nxt]
+    ab, ac = b - a, c - a
+    area = 0.5 * (ab[:, 0] * ac[:, 1] - ab[:, 1] * ac[:, 0])
+    msub = np.broadcast_to(np.asarray(msub, dtype=np.int64), (len(verts),))
+    mass = np.zeros(ncell)
+    first = np.zeros((ncell, 2))
+    second = np.zeros(ncell)
+    for m in np.unique(msub):
+        sel = np.flatnonzero(msub == m)
+        bary, wts = _subdivided_rule(int(m))
+        q = (
+            bary[None, :, 0:1] * a[sel][:, None, :]
+            + bary[None, :, 1:2] * b[sel][:, None, :]
+            + bary[None, :, 2:3] * c[sel][:, None, :]
+        )
+        phi = np.asarray(fn(q.reshape(-1, 2)), dtype=float).reshape(len(sel), -1) * wts
+        rel = q - about[cell[sel]][:, None, :]
+        ar = area[sel]
+        np.add.at(mass, cell[sel], ar * phi.sum(1))
+        np.add.at(first, cell[sel], ar[:, None] * np.einsum("tk,tkj->tj", phi, rel))
+        np.add.at(second, cell[sel], ar * np.einsum("tk,tk->t", phi, (rel**2).sum(2)))
+    return mass, first, second
+
+
 class CallableDensity:
     """Any vectorized callable ``fn(q (m, 2)) -> (m,) >= 0``, integrated by quadrature.
 
@@ -451,39 +525,22 @@ class CallableDensity:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Batched moments about ``about (c, 2)`` of polygons stored flat (see module doc)."""
         _check_batch(verts, starts, about)
-        ncell = len(starts)
-        counts = np.diff(np.append(starts, len(verts)))
-        cell = np.repeat(np.arange(ncell), counts)
-        apex = np.add.reduceat(verts, starts, axis=0) / counts[:, None] if ncell else verts[:0]
-        nxt = next_index(starts, len(verts))
-        a, b, c = apex[cell], verts, verts[nxt]
-        ab, ac = b - a, c - a
-        area = 0.5 * (ab[:, 0] * ac[:, 1] - ab[:, 1] * ac[:, 0])
-        h = np.sqrt(
-            np.max(np.stack([(ab**2).sum(1), (ac**2).sum(1), ((c - b) ** 2).sum(1)]), axis=0)
-        )
+        if len(starts) == 0:
+            return np.zeros(0), np.zeros((0, 2)), np.zeros(0)
         if self._ls is None:
-            msub = np.full(len(verts), 2)
-        else:
-            msub = np.clip(np.ceil(h / (_TRI_RHO * self._ls)), 1, _TRI_MAX_SUB).astype(int)
-        mass = np.zeros(ncell)
-        first = np.zeros((ncell, 2))
-        second = np.zeros(ncell)
-        for m in np.unique(msub):
-            sel = np.flatnonzero(msub == m)
-            bary, wts = _subdivided_rule(int(m))
-            q = (
-                bary[None, :, 0:1] * a[sel][:, None, :]
-                + bary[None, :, 1:2] * b[sel][:, None, :]
-                + bary[None, :, 2:3] * c[sel][:, None, :]
+            return _fan_quadrature(self, verts, starts, about, 2)
+        counts = np.diff(np.append(starts, len(verts)))
+        apex = np.add.reduceat(verts, starts, axis=0) / counts[:, None]
+        a = np.repeat(apex, counts, axis=0)
+        b, c = verts, verts[next_index(starts, len(verts))]
+        h = np.sqrt(
+            np.max(
+                np.stack([((b - a) ** 2).sum(1), ((c - a) ** 2).sum(1), ((c - b) ** 2).sum(1)]),
+                axis=0,
             )
-            phi = self(q.reshape(-1, 2)).reshape(len(sel), -1) * (wts * 1.0)[None, :]
-            rel = q - about[cell[sel]][:, None, :]
-            ar = area[sel]
-            np.add.at(mass, cell[sel], ar * phi.sum(1))
-            np.add.at(first, cell[sel], ar[:, None] * np.einsum("tk,tkj->tj", phi, rel))
-            np.add.at(second, cell[sel], ar * np.einsum("tk,tk->t", phi, (rel**2).sum(2)))
-        return mass, first, second
+        )
+        msub = np.clip(np.ceil(h / (_TRI_RHO * self._ls)), 1, _TRI_MAX_SUB).astype(np.int64)
+        return _fan_quadrature(self, verts, starts, about, msub)
 
 
 def as_density(obj: object = None) -> Density:

@@ -436,7 +436,7 @@ def _clip_to_region(verts, labels, starts, counts, normals, offs, tol):
     sel = (
         np.concatenate([np.arange(starts[k], starts[k] + counts[k]) for k in cells])
         if len(cells) < 8
-        else _ranges(starts[cells], counts[cells])
+        else ranges(starts[cells], counts[cells])
     )
     bv, bl, bc = verts[sel], labels[sel], counts[cells]
     bs = np.cumsum(bc) - bc
@@ -452,15 +452,15 @@ def _clip_to_region(verts, labels, starts, counts, normals, offs, tol):
     out_v = np.empty((total, 2))
     out_l = np.empty(total, dtype=labels.dtype)
     inner = np.flatnonzero(~outside)
-    src = _ranges(starts[inner], counts[inner])
-    dst = _ranges(new_starts[inner], counts[inner])
+    src = ranges(starts[inner], counts[inner])
+    dst = ranges(new_starts[inner], counts[inner])
     out_v[dst], out_l[dst] = verts[src], labels[src]
-    dst_b = _ranges(new_starts[cells], bc)
+    dst_b = ranges(new_starts[cells], bc)
     out_v[dst_b], out_l[dst_b] = bv, bl
     return out_v, out_l, new_starts, new_counts
 
 
-def _ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
+def ranges(starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
     """Concatenation of ``arange(s, s + c)`` for each (s, c), vectorized."""
     total = int(counts.sum())
     if total == 0:
