@@ -32,6 +32,8 @@ from analysis.optimum import dataset_best_costs
 __all__ = ["write_report"]
 
 _MAX_PLOTTED_PARAMS = 6
+_MAX_LEVELS = 12  # a numeric parameter with more distinct values is binned
+_BINS = 5
 _WORST = 10
 _CSS = """
 body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}
@@ -88,7 +90,8 @@ def _table(df: pd.DataFrame, max_rows: int = 60) -> str:
     shown = _with_intervals(df.head(max_rows))
     for c in shown.columns:
         if _is_percent(str(c)) and pd.api.types.is_numeric_dtype(shown[c]):
-            shown[c] = shown[c] * 100.0
+            # 1e-6 % is far below the solvers' tolerance: show it as 0, not as 4e-11
+            shown[c] = (shown[c] * 100.0).round(6)
             shown = shown.rename(columns={c: f"{c} (%)"})
     out = shown.to_html(index=False, border=0, na_rep="–", float_format=lambda x: f"{x:.4g}")
     if len(df) > max_rows:
@@ -131,6 +134,23 @@ def _plottable(runs: pd.DataFrame, params: list[str]) -> list[str]:
     """Swept parameters worth an axis: numeric ones, or with few distinct values."""
     out = [p for p in params if _numeric(runs, p) or runs[p].astype(str).nunique() <= 24]
     return out[:_MAX_PLOTTED_PARAMS]
+
+
+def _binned(runs: pd.DataFrame, params: list[str]) -> tuple[pd.DataFrame, list[str]]:
+    """A copy of ``runs`` where each numeric parameter with many values (a random factor:
+    one value per run; more than ``_MAX_LEVELS`` or than half the runs) is replaced by the
+    median of its quantile bin, so that groups hold several runs; and their names."""
+    out, names = runs, []
+    for p in params:
+        levels = runs[p].nunique()
+        if not _numeric(runs, p) or levels <= max(_BINS, min(_MAX_LEVELS, len(runs) // 2)):
+            continue
+        if out is runs:
+            out = runs.copy()
+        bins = pd.qcut(runs[p], _BINS, duplicates="drop")
+        out[p] = runs[p].groupby(bins, observed=True).transform("median")
+        names.append(p)
+    return out, names
 
 
 def _against_params(
@@ -177,6 +197,7 @@ def _against_params(
                 ax.set_xlim(float(np.min(x)) - pad, float(np.max(x)) + pad)
             else:
                 ax.set_xticks(x, [str(v)[:14] for v in t[p]], rotation=30, fontsize=7)
+                ax.set_xlim(-0.5, len(x) - 0.5)
             ylo, yhi = ax.get_ylim()
             ax.set_ylim(min(ylo, 0.0), max(yhi, 0.0))  # zero in view: no exaggerated slopes
             ax.set_xlabel(p)
@@ -257,6 +278,7 @@ def _fates_figure(runs: pd.DataFrame, params: list[str]) -> str:
     if not len(t) or t["messages"].sum() == 0:
         return ""
     wide = t.pivot_table(index=p, columns="fate", values="messages", aggfunc="sum").fillna(0)
+    wide = wide.loc[:, wide.sum(axis=0) > 0]
     fig, ax = plt.subplots(figsize=(6.5, 3.4), constrained_layout=True)
     bottom = np.zeros(len(wide))
     for fate in wide.columns:
@@ -331,6 +353,7 @@ def write_report(
     rng = np.random.default_rng(seed)
     params = param_columns(runs)
     plotted = _plottable(runs, params)
+    g_runs, binned = _binned(runs, plotted)
     status = runs["status"].astype(str) if "status" in runs else pd.Series(["ok"] * len(runs))
     ok_runs = runs[status != "error"]
     best = None
@@ -351,12 +374,22 @@ def write_report(
         f"; total wall time {float(runs.get('wall_s', pd.Series([0.0])).sum()):.1f} s.</p>"
     )
     if params:
-        vals = {p: sorted({str(v) for v in runs[p].tolist()}) for p in params}
+        vals = {
+            p: [f"{v:.4g}" for v in sorted(runs[p].dropna().unique())]
+            if _numeric(runs, p)
+            else sorted({str(v) for v in runs[p].tolist()})
+            for p in params
+        }
         parts.append("<p>Swept parameters: " + "; ".join(
             f"<code>{html.escape(p)}</code> = {html.escape(', '.join(v[:8]))}"
             + (" …" if len(v) > 8 else "") for p, v in vals.items()) + "</p>")  # fmt: skip
     else:
         parts.append(_note("no parameter varies across runs: distributions over runs shown"))
+    if binned:
+        parts.append(_note(
+            f"continuous parameters grouped into {_BINS} quantile bins, each labelled by its "
+            f"median value: {', '.join(binned)}"
+        ))  # fmt: skip
     det_all = M.detection_metrics(runs, rng=rng)
     cost_all = M.cost_metrics(runs, best=best, rng=rng)
     proto_all = M.protocol_metrics(runs)
@@ -364,13 +397,13 @@ def write_report(
 
     # --- detection
     parts.append("<h2>Fault detection (sign test, seed Section V)</h2>")
-    det = M.detection_metrics(runs, plotted, rng=rng) if plotted else det_all
+    det = M.detection_metrics(g_runs, plotted, rng=rng) if plotted else det_all
     parts.append(_table(det))
     if det.attrs.get("missing"):
         parts.append(_note(f"columns missing: {', '.join(det.attrs['missing'])}"))
     if plotted:
-        tabs = _per_param(M.detection_metrics, runs, plotted, rng=rng)
-        parts.append(_against_params(tabs, _DETECTION, runs, "detection vs swept parameters"))
+        tabs = _per_param(M.detection_metrics, g_runs, plotted, rng=rng)
+        parts.append(_against_params(tabs, _DETECTION, g_runs, "detection vs swept parameters"))
     elif "detection_latencies" in runs:
         lat = M.flatten_latencies(ok_runs["detection_latencies"])
         parts.append(_histograms([(lat, "detection latency (s)")], "detection latency"))
@@ -383,14 +416,14 @@ def write_report(
         f"(multi-start constrained Lloyd, {best_starts} random starts + the run's final "
         "positions) with the failed vehicles fixed at their final positions."
     ))  # fmt: skip
-    cost = M.cost_metrics(runs, plotted, best=best, rng=rng) if plotted else cost_all
+    cost = M.cost_metrics(g_runs, plotted, best=best, rng=rng) if plotted else cost_all
     parts.append(_table(cost))
     if best is not None and best["note"].notna().any():
         bad = best[best["note"].notna()]
         parts.append(_note(f"no best configuration for {len(bad)} runs: {bad['note'].iloc[0]}"))
     if plotted:
-        tabs = _per_param(M.cost_metrics, runs, plotted, best=best, rng=rng)
-        parts.append(_against_params(tabs, _COST, runs, "cost vs swept parameters"))
+        tabs = _per_param(M.cost_metrics, g_runs, plotted, best=best, rng=rng)
+        parts.append(_against_params(tabs, _COST, g_runs, "cost vs swept parameters"))
     else:
         hs = [(per_run[c].to_numpy(float) * 100, lab) for c, lab in
               (("cost_vs_no_help", "final cost vs no help (%)"),
@@ -399,7 +432,7 @@ def write_report(
 
     # --- protocol
     parts.append("<h2>Help protocol (seed Section IV)</h2>")
-    proto = M.protocol_metrics(runs, plotted)
+    proto = M.protocol_metrics(g_runs, plotted)
     if len(proto.attrs["missing"]) == len(M.PROTOCOL_COLUMNS):
         parts.append(_note("this dataset has no protocol columns (episodes_*, ...): skipped"))
     else:
@@ -407,21 +440,31 @@ def write_report(
             parts.append(_note(f"columns missing: {', '.join(proto.attrs['missing'])}"))
         parts.append(_table(proto))
         if plotted:
-            tabs = _per_param(M.protocol_metrics, runs, plotted)
-            parts.append(_against_params(tabs, _PROTOCOL, runs, "protocol vs swept parameters"))
+            tabs = _per_param(M.protocol_metrics, g_runs, plotted)
+            parts.append(_against_params(tabs, _PROTOCOL, g_runs, "protocol vs swept parameters"))
 
     # --- network
     parts.append("<h2>Network: messages by fate</h2>")
-    net = M.network_metrics(runs, plotted[:1])
+    net = M.network_metrics(g_runs, plotted[:1])
     if not len(net) or net["messages"].sum() == 0:
         parts.append(_note("no messages were sent in these runs"))
     else:
-        parts.append(_table(net))
-        parts.append(_fates_figure(runs, plotted))
+        keys = plotted[:1]
+        wide = (
+            net.pivot_table(index=keys or None, columns="fate", values="messages", aggfunc="sum")
+            if keys
+            else net.set_index("fate")[["messages"]].T
+        )
+        wide = wide.loc[:, wide.sum(axis=0) > 0]  # fates that never happened: no column
+        wide.insert(0, "records", wide.sum(axis=1))
+        wide.columns.name = None
+        parts.append(_note("message records by fate (a duplicate copy is its own record)"))
+        parts.append(_table(wide.reset_index(drop=not keys)))
+        parts.append(_fates_figure(g_runs, plotted))
 
     # --- violations
     parts.append("<h2>Violations per property</h2>")
-    vio = M.violation_metrics(runs, plotted[:1])
+    vio = M.violation_metrics(g_runs, plotted[:1])
     if vio.attrs["missing"]:
         parts.append(_note("this dataset has no violations_<property> columns: skipped"))
     else:
