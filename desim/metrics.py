@@ -128,5 +128,8 @@ def run_outcomes(world: World, events: pd.DataFrame, messages: pd.DataFrame) -> 
         "undeliverable",
     ):
         out[f"messages_{fate}"] = int(fates.get(fate, 0))
-    out["messages_sent"] = len(messages)
+    out["messages_in_flight"] = int(fates.get("in_flight", 0))
+    # Records count duplicate copies too; "sent" counts what the vehicles sent.
+    out["messages_sent"] = int((messages["copy"] == 0).sum()) if len(messages) else 0
+    out.update(protocol_outcomes(events, messages))
     return out
