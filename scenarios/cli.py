@@ -84,6 +84,12 @@ def cmd_run(args: argparse.Namespace) -> int:
         png = out / f"{scenario.name}.png"
         plot_run(scenario, result.tables(), png)
         print(f"figure written to {png}")
+    if args.animate:
+        from analysis.animate import animate_run
+
+        gif = out / f"{scenario.name}.gif"
+        animate_run(scenario, result.tables(), gif)
+        print(f"animation written to {gif}")
     return EXIT_OK
 
 
@@ -147,6 +153,18 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return EXIT_OK if report.ok else EXIT_FOUND
 
 
+def cmd_report(args: argparse.Namespace) -> int:
+    from analysis.report import write_report
+
+    src = Path(args.dir)
+    if not (src / "runs").is_dir():
+        raise BadInput(f"DIR {str(src)!r}: not a dataset (no runs/ directory)")
+    out = Path(args.out) if args.out else src / "report.html"
+    path = write_report(src, out)
+    print(f"report written to {path}")
+    return EXIT_OK
+
+
 def cmd_protocol_diagram(args: argparse.Namespace) -> int:
     from protocol.diagram import render
 
@@ -183,6 +201,7 @@ def _parser() -> argparse.ArgumentParser:
         help="override a field, e.g. --set network.loss=0.1 (repeatable)",
     )
     r.add_argument("--plot", action="store_true", help="also write a PNG figure")
+    r.add_argument("--animate", action="store_true", help="also write a GIF of the run")
     r.add_argument(
         "--no-baseline", action="store_true", help="skip the no-help baseline run of the same seed"
     )
@@ -216,6 +235,11 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("run_id", type=_nonneg_int)
     rp.add_argument("--plot", action="store_true", help="also write a PNG of the replay")
     rp.set_defaults(fn=cmd_replay)
+
+    rep = sub.add_parser("report", help="write a self-contained HTML report of a dataset")
+    rep.add_argument("dir", help="dataset directory (a sweep or a `desim run` output)")
+    rep.add_argument("--out", help="HTML file to write (default DIR/report.html)")
+    rep.set_defaults(fn=cmd_report)
 
     d = sub.add_parser("protocol-diagram", help="print the help FSM drawn from its table")
     d.add_argument("--variant", choices=["paper", "hardened"], default="paper")
