@@ -325,30 +325,34 @@ def protocol_metrics(runs: pd.DataFrame, by: Sequence[str] | str | None = None) 
 
     Returns
     -------
-    DataFrame: by..., runs, episodes_started, episodes_per_run, episodes_succeeded,
-    episodes_declined, episodes_timed_out, success_rate (succeeded / started),
-    helpers_elected, time_to_resolution_mean (s, weighted by succeeded episodes),
-    messages_per_episode (weighted by started episodes), violations (all properties).
+    DataFrame: by..., runs, every ``episodes_*`` counter summed (started, succeeded,
+    declined, timed_out, no_candidate...), episodes_per_run, success_rate (succeeded /
+    started), helpers_elected, max_helpers_per_episode, time_to_resolution_mean (s) and
+    messages_per_episode (run means weighted by started episodes), violations (all
+    properties).
     Counters the dataset lacks are skipped and listed in ``attrs["missing"]``.
     """
     cols = _check_by(runs, by)
     have = [c for c in PROTOCOL_COLUMNS if c in runs.columns]
     missing = [c for c in PROTOCOL_COLUMNS if c not in runs.columns]
     vcols = [c for c in runs.columns if c.startswith("violations_")]
+    extra = {c for c in runs.columns if c.startswith("episodes_")}  # e.g. episodes_no_candidate
     rows = []
     for key, g in _groups(_usable(runs), cols):
         row: dict[str, object] = {**key, "runs": len(g)}
-        for c in ("episodes_started", "episodes_succeeded", "episodes_declined",
-                  "episodes_timed_out", "helpers_elected"):  # fmt: skip
-            if c in have:
-                row[c] = int(g[c].sum())
+        for c in sorted(set(have) | extra):
+            if c.startswith("episodes_") or c == "helpers_elected":
+                row[c] = int(g[c].fillna(0).sum())
+        if "max_helpers_per_episode" in g:
+            row["max_helpers_per_episode"] = int(g["max_helpers_per_episode"].max())
         if "episodes_started" in have:
             row["episodes_per_run"] = row["episodes_started"] / len(g) if len(g) else math.nan
             if "episodes_succeeded" in have:
                 s = row["episodes_started"]
                 row["success_rate"] = row["episodes_succeeded"] / s if s else math.nan
         if "time_to_resolution_mean" in have:
-            w = g["episodes_succeeded"] if "episodes_succeeded" in have else None
+            # the engine averages over every resolved episode (succeeded or not)
+            w = g["episodes_started"] if "episodes_started" in have else None
             row["time_to_resolution_mean"] = _weighted(g["time_to_resolution_mean"], w)
         if "messages_per_episode" in have:
             w = g["episodes_started"] if "episodes_started" in have else None

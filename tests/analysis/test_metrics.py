@@ -165,8 +165,11 @@ def test_protocol_metrics_and_missing_columns(runs: pd.DataFrame) -> None:
     p = protocol_metrics(r, ["network.loss"]).set_index("network.loss")
     assert p.loc[0.0, "success_rate"] == 0.5 and p.loc[0.1, "success_rate"] == 0.5
     assert p.loc[0.0, "episodes_per_run"] == 1.0
-    # mean time to resolution weighted by succeeded episodes: (3 * 1 + 6 * 1) / 2
-    assert protocol_metrics(r).iloc[0]["time_to_resolution_mean"] == pytest.approx(4.5)
+    # mean time to resolution weighted by started episodes: (3 * 2 + 6 * 1) / 3
+    assert protocol_metrics(r).iloc[0]["time_to_resolution_mean"] == pytest.approx(4.0)
+    r2 = r.assign(episodes_no_candidate=[1, 0, 0, 1, 9], max_helpers_per_episode=[1, 0, 2, 1, 5])
+    p2 = protocol_metrics(r2).iloc[0]
+    assert p2["episodes_no_candidate"] == 2 and p2["max_helpers_per_episode"] == 2
     assert "episodes_timed_out" in p.attrs["missing"]
 
 

@@ -14,6 +14,14 @@ import pytest
 
 from analysis.report import write_report
 
+_PROTOCOL_PREFIXES = (
+    "episodes_",
+    "violations_",
+    "helpers_",
+    "max_helpers",
+    "time_to_",
+    "messages_per",
+)
 SECTIONS = (
     "Summary",
     "Fault detection",
@@ -47,8 +55,12 @@ def test_report_on_a_small_sweep(small_dataset: Path, tmp_path: Path) -> None:
     for rid in range(4):
         assert f"desim replay {small_dataset} {rid}" in text
     assert "4 runs (ok: 4)" in text
-    # The protocol and violation sections are skipped with a note, not an error.
-    assert "no protocol columns" in text and "no violations_&lt;property&gt; columns" in text
+    # Sections follow the columns the engine wrote (skipped with a note when absent).
+    cols = pq.read_schema(next((small_dataset / "runs").glob("*.parquet"))).names
+    assert ("no protocol columns" in text) == ("episodes_started" not in cols)
+    assert ("episodes_started" in text) == ("episodes_started" in cols)
+    has_violations = any(c.startswith("violations_") for c in cols)
+    assert ("no violations_&lt;property&gt; columns" in text) == (not has_violations)
     # The summary's mean final cost is the runs table's, to 4 significant digits.
     runs = pd.concat(pd.read_parquet(f) for f in sorted((small_dataset / "runs").glob("*")))
     assert f"mean final cost J</td>\n      <td>{runs['final_cost'].mean():.4g}<" in text
@@ -95,13 +107,19 @@ def test_report_with_protocol_columns_and_an_error(small_dataset: Path, tmp_path
 def test_report_without_varying_parameters_shows_distributions(
     small_dataset: Path, tmp_path: Path
 ) -> None:
+    """Two runs of one configuration, written by an engine without protocol counters."""
     d = tmp_path / "one"
     for table in ("runs", "events", "timeseries", "detector", "messages"):
         (d / table).mkdir(parents=True)
         for f in sorted((small_dataset / table).glob("run-00000[01].parquet")):
             shutil.copy(f, d / table / f.name)
+    for f in (d / "runs").glob("*.parquet"):
+        t = pq.read_table(f)
+        old = [c for c in t.column_names if c.startswith(_PROTOCOL_PREFIXES)]
+        pq.write_table(t.drop_columns(old), f)
     text = write_report(d, tmp_path / "one.html").read_text(encoding="utf-8")
     assert "no parameter varies" in text
+    assert "no protocol columns" in text and "no violations_&lt;property&gt; columns" in text
     assert "<img" in text
     _assert_self_contained(text)
 
