@@ -274,10 +274,13 @@ def explore(
     def apply(machines: tuple[int, ...], v: int, e: int, net: tuple[int, ...]):
         """Step machine ``v`` on event ``e``: new machines, new net, flags."""
         k = machines[v]
-        used.add((k, e))
-        r = memo.get((k, e))
+        key = (k, e)
+        used.add(key)
+        r = memo.get(key)
         k2, sends, fl = r if r is not None else run(k, e)
-        if k2 != k:
+        if k2 == k:
+            ms2 = machines
+        else:
             ms2 = (*machines[:v], k2, *machines[v + 1 :])
             if prune and net:
                 # dead is monotone along a machine's run: only its own inbox can die now
@@ -292,11 +295,17 @@ def explore(
                     keep.append(it)
                 if len(keep) != len(net):
                     net = tuple(keep)
-        else:
-            ms2 = machines
         if sends:
             if prune:
-                sends = tuple(it for it in sends if not dead(ms2[item_dst[it]], it))
+                alive = []
+                for it in sends:
+                    kd = ms2[item_dst[it]]
+                    d = dead_memo.get((kd, it))
+                    if d is None:
+                        d = dead(kd, it)
+                    if not d:
+                        alive.append(it)
+                sends = tuple(alive)
             if sends:
                 for it in sends:
                     if outside[it]:

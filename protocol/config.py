@@ -25,6 +25,9 @@ class ProtocolConfig(BaseModel):
         Helper ``WaitingOffer``: wait this long for an Offer after responding.
     confirm_timeout
         Helper ``WaitingConfirm`` (``hardened`` only): wait this long for Confirm.
+        It spans two legs (Accept out, Confirm back), like ``reply_timeout`` spans
+        Offer and Accept; below the round-trip latency the hardened variant
+        rarely helps (it never double-assigns).
     waypoint_timeout
         Helper ``MovingToWaypoint``: the seed's fixed waiting period (10 s, VI.A.2).
     exit_on_waypoint
@@ -39,7 +42,7 @@ class ProtocolConfig(BaseModel):
     response_timeout: float = Field(1.0, gt=0.0, allow_inf_nan=False)
     reply_timeout: float = Field(1.0, gt=0.0, allow_inf_nan=False)
     offer_timeout: float = Field(2.0, gt=0.0, allow_inf_nan=False)
-    confirm_timeout: float = Field(1.0, gt=0.0, allow_inf_nan=False)
+    confirm_timeout: float = Field(2.0, gt=0.0, allow_inf_nan=False)
     waypoint_timeout: float = Field(10.0, gt=0.0, allow_inf_nan=False)
     exit_on_waypoint: bool = False
     rerequest_delay: float = Field(2.0, gt=0.0, allow_inf_nan=False)

@@ -8,6 +8,8 @@ from protocol.checker import PROPERTIES, explore
 from protocol.config import ProtocolConfig
 from protocol.fsm import VARIANTS, go
 
+from .naive_bfs import naive_explore
+
 # Measured with the default options (2 helpers, 2 episodes, drift, pruning of dead
 # messages).  A change of the tables or of the model changes these: look at why.
 MEASURED = {
@@ -186,3 +188,18 @@ def test_truncation_and_bad_arguments():
     with pytest.raises(ValueError, match=r"config\.variant"):
         explore("paper", config=ProtocolConfig(variant="hardened"))
     assert "deadlock" in PROPERTIES
+
+
+@pytest.mark.parametrize(
+    ("variant", "options"),
+    [
+        ("paper", {"max_episodes": 1, "loss": True}),
+        ("hardened", {"max_episodes": 1, "loss": True}),
+        ("paper", {"helpers": 1, "loss": True, "duplication": True}),
+        ("hardened", {"helpers": 1, "duplication": True}),
+    ],
+)
+def test_fast_checker_matches_a_naive_bfs(variant, options):
+    """An independent obvious BFS over the same step counts the same raw space."""
+    raw = explore(variant, prune=False, **options)
+    assert naive_explore(variant, **options) == (raw.states, raw.transitions)
