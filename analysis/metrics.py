@@ -340,7 +340,7 @@ def protocol_metrics(runs: pd.DataFrame, by: Sequence[str] | str | None = None) 
     rows = []
     for key, g in _groups(_usable(runs), cols):
         row: dict[str, object] = {**key, "runs": len(g)}
-        for c in sorted(set(have) | extra):
+        for c in [*have, *sorted(extra - set(have))]:
             if c.startswith("episodes_") or c == "helpers_elected":
                 row[c] = int(g[c].fillna(0).sum())
         if "max_helpers_per_episode" in g:

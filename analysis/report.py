@@ -231,9 +231,14 @@ def _fmt(row: pd.Series, col: str, unit: str = "") -> str | None:
     unit = "%" if _is_percent(col) else unit
     base = col.removesuffix("_mean")
     lo, hi = row.get(f"{base}_lo"), row.get(f"{base}_hi")
-    text = f"{row[col] * k:.4g}"
+    r = 6 if k != 1.0 else 300  # see _table: 1e-6 % is solver noise
+
+    def num(v: float) -> str:
+        return f"{round(v * k, r) + 0.0:.4g}"
+
+    text = num(row[col])
     if lo is not None and hi is not None and not (pd.isna(lo) or pd.isna(hi)):
-        text += f" [{lo * k:.4g}, {hi * k:.4g}]"
+        text += f" [{num(lo)}, {num(hi)}]"
     return f"{text} {unit}".strip()
 
 
