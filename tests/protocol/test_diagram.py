@@ -25,8 +25,8 @@ def test_docs_show_the_diagrams_of_the_current_tables():
 def test_every_row_is_drawn_or_listed(name, fmt):
     text = render(name, fmt)
     assert text == render(VARIANTS[name], fmt)  # deterministic, by name or object
-    arrow = "-->" if fmt == "mermaid" else "->"
-    edges = [ln for ln in text.splitlines() if f" {arrow} " in ln]
+    arrow = " -->|" if fmt == "mermaid" else " -> "
+    edges = [ln for ln in text.splitlines() if arrow in ln]
     ignored = [ln for ln in text.splitlines() if "ignored in" in ln]
     rows = [r for rows in VARIANTS[name].table.values() for r in rows]
     assert len(edges) == sum(r.target != IGNORE for r in rows)
