@@ -465,13 +465,16 @@ def _identity(plan: Plan) -> dict[str, Any]:
     """The part of ``sweep.json`` a resume must match (JSON-normalized)."""
     ident = {
         "spec": plan.spec.model_dump(mode="json"),
-        "base_scenario": plan.base,
+        "base_source": plan.source,
         "root_seed": plan.root_seed,
         "planned": plan.planned,
         "chunk_size": plan.chunk_size,
         "plan_digest": plan.digest(),
     }
     return json.loads(json.dumps(ident, sort_keys=True))
+
+
+_IDENTITY_ORDER = ("spec", "base_source", "root_seed", "planned", "chunk_size", "plan_digest")
 
 
 def _first_difference(a: Any, b: Any, where: str = "") -> str | None:
@@ -486,8 +489,8 @@ def _first_difference(a: Any, b: Any, where: str = "") -> str | None:
     return None
 
 
-def _prepare(out: Path, plan: Plan, source: str, resume: bool) -> bool:
-    """Check ``out`` against the plan; returns True if it already holds this sweep."""
+def _prepare(out: Path, plan: Plan, source: str, resume: bool) -> dict[str, Any] | None:
+    """Check ``out`` against the plan; returns its ``sweep.json`` if it holds this sweep."""
     meta_path = out / "sweep.json"
     if out.exists() and not out.is_dir():
         raise SweepError(f"--out {str(out)!r}: exists and is not a directory")
@@ -497,26 +500,47 @@ def _prepare(out: Path, plan: Plan, source: str, resume: bool) -> bool:
         except (OSError, json.JSONDecodeError) as exc:
             raise SweepError(f"{meta_path}: unreadable: {exc}") from None
         now = _identity(plan)
-        diff = _first_difference({k: stored.get(k) for k in now}, now)
+        diff = None
+        for key in _IDENTITY_ORDER:  # the cause (spec) before its effects (digest)
+            diff = diff or _first_difference(stored.get(key), now[key], key)
         if diff is not None:
             raise SweepError(f"{out}: holds a different sweep ({diff}); use another --out")
-        return True
+        return stored
     if resume:
         raise SweepError(f"--resume: {str(out)!r} holds no sweep.json to resume")
     if out.is_dir() and any(out.iterdir()):
         raise SweepError(f"--out {str(out)!r}: not empty and not a sweep dataset")
-    return False
+    return None
+
+
+def _stored_base(out: Path, stored: dict[str, Any]) -> tuple[dict, tuple[tuple[str, str], ...]]:
+    """A resumed sweep runs its stored resolved base, so all chunks share one configuration."""
+    from scenarios.loader import ScenarioError, load_dict
+
+    try:
+        load_dict(stored["base_scenario"], f"{out}/sweep.json: base_scenario")
+    except ScenarioError as exc:
+        raise SweepError(f"cannot resume with this code: {exc}") from None
+    code, _ = _versions()
+    if stored.get("code_version") != code:
+        print(
+            f"desim sweep: note: {out} was started by code {stored.get('code_version')}, "
+            f"resuming with {code}",
+            file=sys.stderr,
+        )
+    return stored["base_scenario"], tuple((k, t) for k, t in stored["param_columns"])
 
 
 def _write_metadata(out: Path, plan: Plan, source: str) -> None:
     code, pkgs = _versions()
     meta = _identity(plan) | {
         "format": FORMAT,
+        "base_scenario": plan.base,
         "name": plan.spec.name,
         "source": source,
         "base_label": plan.base_label,
         "n_chunks": plan.n_chunks,
-        "param_columns": dict(plan.columns),
+        "param_columns": [list(c) for c in plan.columns],  # a list: JSON keys get sorted
         "code_version": code,
         "packages": pkgs,
     }
@@ -613,8 +637,11 @@ def run_sweep(
         raise SweepError(f"--limit must be >= 1, got {limit}")
     plan = make_plan(spec, where, label=source)
     out = Path(out)
-    existing = _prepare(out, plan, source, resume)
-    complete = _complete_chunks(out, plan) if existing else set()
+    stored = _prepare(out, plan, source, resume)
+    base, columns = plan.base, plan.columns
+    if stored is not None:
+        base, columns = _stored_base(out, stored)
+    complete = _complete_chunks(out, plan) if stored is not None else set()
     todo = [c for c in range(plan.n_chunks) if c not in complete]
     if limit is not None:
         picked, n = [], 0
@@ -626,15 +653,15 @@ def run_sweep(
         todo = picked
     engine = _engine(workers, scheduler, dask_local, len(todo)) if todo else _Inline()
     try:
-        if not existing:
+        if stored is None:
             _write_metadata(out, plan, source)
         clean_temporaries(out)
         _drop_incomplete(out, plan, complete)
         counts, errors = _status_counts(out, complete)
         replay_dir = str(out.resolve())
         tasks = [
-            ChunkTask(c, plan.base, plan.chunk_runs(c), plan.root_seed, spec.baseline,
-                      plan.columns, replay_dir)
+            ChunkTask(c, base, plan.chunk_runs(c), plan.root_seed, spec.baseline, columns,
+                      replay_dir)
             for c in todo
         ]  # fmt: skip
         done = sum(len(plan.chunk_runs(c)) for c in complete)

@@ -41,7 +41,15 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 import pandas as pd
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Discriminator,
+    Field,
+    Tag,
+    ValidationError,
+    model_validator,
+)
 
 from desim.config import Scenario
 from desim.rng import STREAM_IDS
@@ -145,8 +153,20 @@ class Grid(_Frozen):
     grid: list[Any] = Field(min_length=1)
 
 
-Random = Annotated[Uniform | LogUniform | Choice, Field(discriminator="dist")]
-Factor = Grid | Random
+def _factor_kind(value: Any) -> str | None:
+    if isinstance(value, dict):
+        return "grid" if "grid" in value else value.get("dist")
+    return "grid" if isinstance(value, Grid) else getattr(value, "dist", None)
+
+
+# Tagged so an error names the one kind the table is (not every union member's complaint).
+Factor = Annotated[
+    Annotated[Grid, Tag("grid")]
+    | Annotated[Uniform, Tag("uniform")]
+    | Annotated[LogUniform, Tag("log-uniform")]
+    | Annotated[Choice, Tag("choice")],
+    Discriminator(_factor_kind),
+]
 
 
 Range = tuple[Finite, Finite]
@@ -350,7 +370,10 @@ class Plan:
     Attributes
     ----------
     spec : the validated spec.
-    base : the base scenario table after ``set`` and ``recording`` overrides (JSON-able).
+    base : the resolved base scenario (every field, defaults included, JSON-able): what
+        the runs use and replay rebuilds from, whatever later code changes to defaults.
+    source : the base table as read, after ``set`` and ``recording`` overrides only; the
+        sweep's identity (a resume under newer code with new defaults still matches).
     runs : tuple of :class:`PlannedRun`, in run id order (length ``planned``).
     chunk_size : runs per chunk; chunk ``c`` holds run ids ``[c * size, (c + 1) * size)``.
     columns : ``(dotted name, type)`` of the flattened parameters over all planned runs
@@ -360,6 +383,7 @@ class Plan:
 
     spec: SweepSpec
     base: dict[str, Any]
+    source: dict[str, Any]
     base_label: str
     runs: tuple[PlannedRun, ...]
     chunk_size: int
@@ -395,8 +419,8 @@ class Plan:
         )
 
     def digest(self) -> str:
-        """SHA-256 of the base scenario, the chunk size and every planned row."""
-        h = hashlib.sha256(json.dumps(self.base, sort_keys=True).encode())
+        """SHA-256 of the base source table, the chunk size and every planned row."""
+        h = hashlib.sha256(json.dumps(self.source, sort_keys=True).encode())
         h.update(f"|{self.root_seed}|{self.chunk_size}\n".encode())
         for r in self.runs:
             h.update(f"{r.run_id}|{r.point}|{r.replicate}|{r.params}|{r.swarm}\n".encode())
@@ -545,6 +569,7 @@ def make_plan(spec: SweepSpec, where: Path | None = None, label: str | None = No
         raise
     except ScenarioError as exc:
         raise SweepError(f"{label}: base: {exc}") from None
+    source = json.loads(json.dumps(base))  # TOML dates etc. would not survive JSON
     base = base_sc.model_dump(mode="json")  # resolved, so sweep.json is self-contained
     grid_keys, random_keys = spec.grid_keys, spec.random_keys
     grids = [spec.factors[k].grid for k in grid_keys]  # type: ignore[union-attr]
@@ -575,7 +600,7 @@ def make_plan(spec: SweepSpec, where: Path | None = None, label: str | None = No
         len(runs), estimate_run_seconds(base_sc, spec.baseline)
     )
     columns = tuple((k, t or "string") for k, t in types.items() if k not in _IDENTITY)
-    return Plan(spec, base, base_label, tuple(runs), size, columns)
+    return Plan(spec, base, source, base_label, tuple(runs), size, columns)
 
 
 _IDENTITY = frozenset({"name", "seed", "description"})  # as desim.engine: not parameters
