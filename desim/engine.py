@@ -126,7 +126,7 @@ def simulate(
         "initial_cost": initial_cost,
         "final_cost": final_cost,
     }
-    run.update(run_outcomes(world, frames["events"], messages))
+    run.update(run_outcomes(world, frames["events"], messages, frames["detector"]))
     oracle = scenario.sensing.knowledge == "oracle"
     if baseline and help_enabled and scenario.help and oracle and world.waypoints_set == 0:
         # The protocol never redirected a vehicle, and (with oracle knowledge, where no

@@ -7,9 +7,9 @@ event.  A ``fault_detected`` event is *true* if a real blockage of that vehicle 
 force at some time during the detector window preceding it, otherwise it is a *false
 alarm*.  The latency of an injected fault is the time from its injection to the first
 detection of that vehicle at or after it (while the fault lasts, plus one window);
-a fault is *missed* if there is none and the vehicle was farther than the detector's
-threshold from its goal when the fault began (a vehicle stopped at its goal is not
-blocked, by design).
+a fault is *missed* if there is none, it lasted longer than one window, and the
+vehicle was farther than the detector's threshold from its goal when the fault began
+(a vehicle stopped at its goal is not blocked, by design).
 """
 
 from __future__ import annotations
@@ -26,10 +26,18 @@ if TYPE_CHECKING:
 __all__ = ["detection_outcomes", "protocol_outcomes", "run_outcomes"]
 
 
-def detection_outcomes(events: pd.DataFrame, window: float, duration: float) -> dict[str, object]:
+def detection_outcomes(
+    events: pd.DataFrame,
+    window: float,
+    duration: float,
+    detector: pd.DataFrame | None = None,
+    threshold: float = 0.0,
+) -> dict[str, object]:
     """Latencies, false alarms and misses from a run's events (see module docstring).
 
-    ``window`` is the detector's look-back, (N + 1) * period seconds.
+    ``window`` is the detector's look-back, (N + 1) * period seconds.  ``detector`` (the
+    run's detector samples) tells how far from its goal a vehicle was when a fault began;
+    a fault injected within ``threshold`` of the goal cannot be missed.
     """
     ev = events
     inj = ev[(ev["kind"] == "fault_injected") & ev["detail"].isin(["navigation", "stuck"])]
@@ -49,7 +57,8 @@ def detection_outcomes(events: pd.DataFrame, window: float, duration: float) -> 
         else:
             latencies.append(math.nan)
             if end - start > window and start + window < duration:
-                missed += 1
+                if _far_from_goal(detector, vehicle, start, threshold):
+                    missed += 1
     false_alarms = 0
     for row in det.itertuples(index=False):
         t, v = float(row.t), int(row.vehicle)
@@ -67,6 +76,14 @@ def detection_outcomes(events: pd.DataFrame, window: float, duration: float) -> 
         "false_alarms": false_alarms,
         "missed_detections": missed,
     }
+
+
+def _far_from_goal(detector: pd.DataFrame | None, vehicle: int, t: float, threshold: float) -> bool:
+    """Whether the vehicle's first detector sample at or after t exceeds the threshold."""
+    if detector is None or not len(detector):
+        return True
+    d = detector[(detector["vehicle"] == vehicle) & (detector["t"] >= t)]
+    return bool(len(d) == 0 or d["distance"].iloc[0] > threshold)
 
 
 def protocol_outcomes(events: pd.DataFrame, messages: pd.DataFrame) -> dict[str, object]:
@@ -114,10 +131,21 @@ def protocol_outcomes(events: pd.DataFrame, messages: pd.DataFrame) -> dict[str,
     }
 
 
-def run_outcomes(world: World, events: pd.DataFrame, messages: pd.DataFrame) -> dict[str, object]:
+def run_outcomes(
+    world: World,
+    events: pd.DataFrame,
+    messages: pd.DataFrame,
+    detector: pd.DataFrame | None = None,
+) -> dict[str, object]:
     """Every derived figure of the `runs` row that is not identity or cost."""
     cfg = world.sc.detector
-    out = detection_outcomes(events, (cfg.window + 1) * cfg.period, world.sc.timing.duration)
+    out = detection_outcomes(
+        events,
+        (cfg.window + 1) * cfg.period,
+        world.sc.timing.duration,
+        detector=detector,
+        threshold=cfg.threshold,
+    )
     fates = messages["fate"].value_counts() if len(messages) else pd.Series(dtype=int)
     for fate in (
         "delivered",
