@@ -16,10 +16,11 @@ import pandas as pd
 
 from desim import agents
 from desim.config import Scenario
-from desim.metrics import run_outcomes
+from desim.metrics import monitor_outcomes, run_outcomes
 from desim.recording import event_digest
 from desim.rng import Streams, run_seed_sequence
 from desim.world import World
+from protocol.invariants import MONITORED
 
 __all__ = ["RunResult", "simulate"]
 
@@ -110,6 +111,9 @@ def simulate(
     world = build_world(scenario, seq, run_id=run_id, help_enabled=help_enabled)
     initial_cost = float(world.tessellation().total_cost)
     world.env.run(until=scenario.timing.duration)
+    if world.monitor is not None:
+        for v in world.monitor.finish(scenario.timing.duration):
+            world.record_violation(v)
     final_cost = float(world.tessellation().total_cost)
     frames = world.rec.frames()
     messages = (
@@ -127,6 +131,9 @@ def simulate(
         "final_cost": final_cost,
     }
     run.update(run_outcomes(world, frames["events"], messages, frames["detector"]))
+    run.update(monitor_outcomes(world.monitor))
+    if any(run[f"violations_{p}"] for p in MONITORED):
+        run["status"] = "violation"
     oracle = scenario.sensing.knowledge == "oracle"
     if baseline and help_enabled and scenario.help and oracle and world.waypoints_set == 0:
         # The protocol never redirected a vehicle, and (with oracle knowledge, where no

@@ -23,7 +23,23 @@ import pandas as pd
 if TYPE_CHECKING:
     from desim.world import World
 
-__all__ = ["detection_outcomes", "protocol_outcomes", "run_outcomes"]
+__all__ = ["REACHED", "detection_outcomes", "monitor_outcomes", "protocol_outcomes", "run_outcomes"]
+
+#: Situations the invariant monitor counts (issue 8: which cases did a sweep exercise?),
+#: as `runs` columns ``reached_<name>``; a fixed list keeps every shard's schema equal.
+REACHED = (
+    "DeclinePending",
+    "timeout:response",
+    "timeout:reply",
+    "timeout:offer",
+    "timeout:confirm",
+    "timeout:waypoint",
+    "timeout:rerequest",
+    "late_accept",
+    "duplicates",
+    "closed_episode_messages",
+    "stale_timer",
+)
 
 
 def detection_outcomes(
@@ -129,6 +145,17 @@ def protocol_outcomes(events: pd.DataFrame, messages: pd.DataFrame) -> dict[str,
         "time_to_resolution_mean": float(np.mean(resolution)) if resolution else math.nan,
         "messages_per_episode": float(with_ep / len(episodes)) if episodes else math.nan,
     }
+
+
+def monitor_outcomes(monitor) -> dict[str, int]:  # monitor: protocol.invariants.Monitor | None
+    """``violations_<property>`` and ``reached_<situation>`` counters of one run."""
+    from protocol.invariants import MONITORED
+
+    counters = dict(monitor.counters) if monitor is not None else {}
+    out = {f"violations_{p}": int(counters.get(f"violation:{p}", 0)) for p in MONITORED}
+    for name in REACHED:
+        out["reached_" + name.replace(":", "_")] = int(counters.get(name, 0))
+    return out
 
 
 def run_outcomes(

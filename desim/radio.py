@@ -100,7 +100,8 @@ class ProtocolDriver:
         for action in actions:
             self.carry_out(action)
         if w.monitor is not None:
-            w.monitor.observe(w.env.now, i, event, actions, transitions, self.state)
+            for v in w.monitor.observe(w.env.now, i, event, transitions, actions):
+                w.record_violation(v)
 
     def on_message(self, env: Envelope) -> None:
         msg = env.payload
@@ -206,6 +207,10 @@ def start_radio(
 
     drivers = [ProtocolDriver(world, i, help_enabled) for i in range(world.n)]
     world.drivers = drivers
+    if help_enabled:
+        from protocol.invariants import Monitor
+
+        world.monitor = Monitor(world.sc.protocol, margin=world.sc.timing.sensing_period)
 
     def on_local(vehicle: int, kind: str) -> None:
         if kind == "fault_detected":

@@ -313,6 +313,12 @@ class World:
         ]
         self.rec.sample(rows)
 
+    def record_violation(self, v) -> None:  # v: protocol.invariants.Violation
+        """An invariant violation as an event (DESIGN 5: kind ``violation``)."""
+        self.rec.event(
+            v.t, v.vehicle, "violation", trigger=v.property, episode=v.episode, detail=v.detail
+        )
+
     def state_label(self, i: int) -> str:
         if not self.alive[i]:
             return "dead"
