@@ -2,15 +2,18 @@
 
 For each variant and option set it times:
 
-- ``explore``           the default (memoized local steps, dead-message pruning, no graph);
-- ``explore raw``       the same without pruning (``prune=False``);
-- ``explore graph``     the default plus the networkx state graph (``graph=True``);
 - ``naive``             an obvious BFS that calls ``step`` for every successor
-                        (``tests/protocol/naive_bfs.py``), the baseline.
+                        (``tests/protocol/naive_bfs.py``): the baseline;
+- ``explore raw``       the checker without pruning (``prune=False``): the same raw
+                        space as ``naive``, so the ratio is like for like;
+- ``explore``           the default (memoized steps, dead-message pruning, no graph),
+                        run to completion: its seconds are the time to verify;
+- ``explore graph``     the default plus the networkx state graph (``graph=True``).
 
-It prints medians over ``--repeats`` runs (states/s and seconds) and the ratio of each
-states/s to the naive baseline's.  Runs that would take too long are capped by
-``max_states`` and say so (their states/s is still a fair rate).
+It prints medians over ``--repeats`` runs (wall and CPU seconds, states per CPU
+second) and the ratio of each rate to the naive baseline's.  Capped runs (``*``)
+explore the first states of the breadth-first order only; their rate is still a
+rate over the same prefix.
 
     python benchmarks/checker.py            # full table (a few minutes)
     python benchmarks/checker.py --quick    # one repeat, smaller caps
@@ -37,15 +40,17 @@ OPTIONS = {
 }
 
 
-def _time(fn) -> tuple[float, int]:
-    t0 = time.perf_counter()
+def _time(fn) -> tuple[float, float, int]:
+    # CPU time as well as wall time: the benchmark machine may be shared
+    t0, c0 = time.perf_counter(), time.process_time()
     states = fn()
-    return time.perf_counter() - t0, states
+    return time.perf_counter() - t0, time.process_time() - c0, states
 
 
-def _median(fn, repeats: int) -> tuple[float, int]:
+def _median(fn, repeats: int) -> tuple[float, float, int]:
     runs = [_time(fn) for _ in range(repeats)]
-    return statistics.median(r[0] for r in runs), runs[0][1]
+    wall = statistics.median(r[0] for r in runs)
+    return wall, statistics.median(r[1] for r in runs), runs[0][2]
 
 
 def main() -> None:
@@ -54,37 +59,37 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true")
     args = ap.parse_args()
     repeats = 1 if args.quick else args.repeats
-    naive_cap = 5_000 if args.quick else 20_000
-    raw_cap = 50_000 if args.quick else 300_000
-    graph_cap = 50_000 if args.quick else 500_000
+    # the baselines explore the same first `cap` states of the raw space
+    cap = 5_000 if args.quick else 20_000
 
-    print(f"{'variant':9} {'options':9} {'method':14} {'states':>9} {'seconds':>8} "
-          f"{'states/s':>9} {'vs naive':>8}")  # fmt: skip
+    print(f"{'variant':9} {'options':9} {'method':14} {'states':>9} {'wall s':>7} "
+          f"{'cpu s':>7} {'states/cpu-s':>12} {'vs naive':>8}")  # fmt: skip
     for variant in ("paper", "hardened"):
         for name, opts in OPTIONS.items():
 
-            def naive(v=variant, o=opts):
-                return naive_explore(v, max_states=naive_cap, **o)[0]
+            def naive(v=variant, o=opts, c=cap):
+                return naive_explore(v, max_states=c, **o)[0]
 
-            t, n = _median(naive, repeats)
-            base = n / t
-            rows = [("naive", n, t, n >= naive_cap)]
-            for method, kw, cap in (
+            w, c, n = _median(naive, repeats)
+            base = n / c
+            rows = [("naive", n, w, c, n >= cap)]
+            graph_limit = 10**7 if name in ("plain", "loss") else cap
+            for method, kw, limit in (
+                ("explore raw", {"prune": False}, cap),
                 ("explore", {}, 10**7),
-                ("explore raw", {"prune": False}, raw_cap),
-                ("explore graph", {"graph": True}, graph_cap),
+                ("explore graph", {"graph": True}, graph_limit),
             ):
 
-                def run(v=variant, kw=kw, cap=cap, opts=opts):
-                    return explore(v, max_states=cap, **kw, **opts).states
+                def run(v=variant, kw=kw, limit=limit, opts=opts):
+                    return explore(v, max_states=limit, **kw, **opts).states
 
-                t, n = _median(run, repeats)
-                rows.append((method, n, t, n >= cap))
-            for method, n, t, capped in rows:
+                w, c, n = _median(run, repeats)
+                rows.append((method, n, w, c, n >= limit))
+            for method, n, w, c, capped in rows:
                 mark = "*" if capped else " "
-                print(f"{variant:9} {name:9} {method:14} {n:>8}{mark} {t:8.2f} {n / t:9.0f} "
-                      f"{n / t / base:7.1f}x")  # fmt: skip
-    print("* capped by max_states: the rate is over the first states explored")
+                print(f"{variant:9} {name:9} {method:14} {n:>8}{mark} {w:7.2f} {c:7.2f} "
+                      f"{n / c:12.0f} {n / c / base:7.1f}x")  # fmt: skip
+    print("* capped by max_states: the rate is over the first states of the BFS order")
 
 
 if __name__ == "__main__":

@@ -156,17 +156,18 @@ def explore(
         if prop not in first:
             first[prop] = (sid, detail, step)
 
-    memo, dead_memo = sp.memo, sp._dead
-    used: set[tuple[int, int]] = set()  # (local state, event) pairs the exploration took
+    dead_memo = sp._dead
+    # the memo of local steps the exploration itself took (its keys give the coverage)
+    used: dict[tuple[int, int], tuple[int, tuple[int, ...], tuple[str, ...]]] = {}
     item_dst = sp.item_dst
 
     def apply(machines: tuple[int, ...], v: int, e: int, net: tuple[int, ...]):
         """Step machine ``v`` on event ``e``: new machines, new net, flags."""
         k = machines[v]
-        key = (k, e)
-        used.add(key)
-        r = memo.get(key)
-        k2, sends, fl = r if r is not None else run(k, e)
+        r = used.get((k, e))
+        if r is None:
+            r = used[(k, e)] = run(k, e)
+        k2, sends, fl = r
         if k2 == k:
             ms2 = machines
         else:
@@ -245,26 +246,32 @@ def explore(
             dst = items[it][0]
             for outcome, e in deliveries[it]:
                 ms2, net2, fl = apply(machines, dst, e, rest)
-                succ.append((("deliver", it, outcome), (ms2, net2, env), ((dst, fl),)))
+                succ.append(
+                    (("deliver", it, outcome), (ms2, net2, env), ((dst, fl),) if fl else ())
+                )
         for v, k in enumerate(machines):
             for name, e in timers[k]:
                 ms2, net2, fl = apply(machines, v, e, net)
-                succ.append((("timer", v, name), (ms2, net2, env), ((v, fl),)))
+                succ.append((("timer", v, name), (ms2, net2, env), ((v, fl),) if fl else ()))
             s = states[k]
             if v == 0:
                 if not s.faulty and s.episode_counter == 0:
                     ms2, net2, fl = apply(machines, 0, sp.fault_eid[0], net)
-                    succ.append((("fault", 0), (ms2, net2, env), ((0, fl),)))
+                    succ.append((("fault", 0), (ms2, net2, env), ((0, fl),) if fl else ()))
                 if recov and s.faulty:
                     ms2, net2, fl = apply(machines, 0, sp.recover_eid, net)
-                    succ.append((("recover", 0), (ms2, net2, (0, hfaults, dups)), ((0, fl),)))
+                    succ.append(
+                        (("recover", 0), (ms2, net2, (0, hfaults, dups)), ((0, fl),) if fl else ())
+                    )
             elif hfaults and not s.faulty and roles.get(s.role_state) == HELPER:
                 if s.role_state != "AcceptingRequests":  # "a fault detected while helping"
                     ms2, net2, fl = apply(machines, v, sp.fault_eid[v], net)
-                    succ.append((("fault", v), (ms2, net2, (recov, 0, dups)), ((v, fl),)))
+                    succ.append(
+                        (("fault", v), (ms2, net2, (recov, 0, dups)), ((v, fl),) if fl else ())
+                    )
             if exit_on and s.role_state == "MovingToWaypoint":
                 ms2, net2, fl = apply(machines, v, sp.reached_eid, net)
-                succ.append((("reached", v), (ms2, net2, env), ((v, fl),)))
+                succ.append((("reached", v), (ms2, net2, env), ((v, fl),) if fl else ()))
 
         if not succ:
             n_final += 1
