@@ -115,12 +115,18 @@ _GL_C0 = 3.0
 _TINY = 1e-300  # masses below this are subnormal-adjacent and imprecise: reported as 0
 _SMALL_CELL = 0.15  # fan rule when whitened diam * (r_max + 2) <= this (see GaussianMixture)
 _GL_X, _GL_W = np.polynomial.legendre.leggauss(_GL_P)
+# Cheaper single-interval rules for short edges: (nodes, max ell * (r_max + 3)).
+_GL_TIERS = ((4, 0.3), (6, 1.0))  # measured: no loss of accuracy (1e-13)
+_GL_RULES = {p: np.polynomial.legendre.leggauss(p) for p, _ in _GL_TIERS}
 
 
 def _dphi(t1: np.ndarray, t2: np.ndarray) -> np.ndarray:
     """Φ(t2) - Φ(t1) for t1 <= t2, evaluated on the side of the tail that keeps precision."""
+    # Φ(b) - Φ(a) = Φ(-a) - Φ(-b): flip intervals on the right so both ends are <= -|.|
     right = t1 >= 0.0
-    return np.where(right, ndtr(-t1) - ndtr(-t2), ndtr(t2) - ndtr(t1))
+    lo = np.where(right, -t2, t1)
+    hi = np.where(right, -t1, t2)
+    return ndtr(hi) - ndtr(lo)
 
 
 @dataclass(frozen=True, eq=False)
@@ -158,7 +164,9 @@ class GaussianMixture:
     ``exp(|τ| δ (a_ϱ + 1)/2 + δ² (b_ϱ² + 1)/8) <= e^{11}`` (``|τ| δ < 8``) and the 1/r²
     factor by at most ~12 (more, ``~r_max²``, for the unsplit form on large cells), so
     Trefethen's bound (ATAP Thm 19.3), ``(64/15) K ϱ^{-2p} / (ϱ² - 1)``, caps the relative
-    error per sub-interval at ~1.4e-6 of ``∫|integrand|``. This a-priori bound is crude:
+    error per sub-interval at ~1.4e-6 of ``∫|integrand|``. (Short edges, ``ell (r_max + 3)
+    <= 0.3`` or ``<= 1``, take one interval with 4 or 6 nodes: same measured accuracy.)
+    This a-priori bound is crude:
     measured relative errors are ~1e-13 (tests compare with closed forms on rectangles up
     to 25 sigma out and with adaptive ``dblquad``). Centroid error is below
     ``2 ε diam(V)`` for a relative moment error ε: far below the 1e-4 the engine needs for
@@ -316,26 +324,49 @@ def _edge_mass_integrals(
     """Per edge, ``∫_{t1}^{t1+ell} k(x) dτ`` with ``x = (d² + τ²)/2`` and
     ``k = e^{-x}/x`` (negated; split form) or ``(1 - e^{-x})/x`` (unsplit form).
 
-    Composite Gauss-Legendre, _GL_P nodes on sub-intervals of length
-    ``<= min(1, _GL_RHO / (rmax + _GL_C0))`` (see GaussianMixture for the error bound).
+    Composite Gauss-Legendre: an edge with ``ell (rmax + 3) <= rho`` and ``ell <= 1`` for
+    a tier ``(p, rho)`` of _GL_TIERS is one sub-interval with p nodes; other edges get
+    _GL_P nodes on sub-intervals of length ``<= min(1, _GL_RHO / (rmax + _GL_C0))``
+    (see GaussianMixture for the error bound).
     """
-    nsub = np.ceil(ell * np.maximum((rmax + _GL_C0) / _GL_RHO, 1.0)).astype(np.int64)
-    edge = np.repeat(np.arange(len(ell)), nsub)
-    h = (ell / np.maximum(nsub, 1))[edge]
-    j = np.arange(len(edge)) - np.repeat(np.cumsum(nsub) - nsub, nsub)
-    tau = (t1[edge] + h * (j + 0.5))[:, None] + (0.5 * h)[:, None] * _GL_X
-    x = 0.5 * (tau * tau + (d * d)[edge][:, None])
-    sub_split = split[edge]
-    vals = np.empty(len(edge))
-    xs = x[sub_split]
-    with np.errstate(under="ignore"):
-        vals[sub_split] = -(np.exp(-xs) / xs) @ _GL_W
-    xu = x[~sub_split]
-    small = xu < 1e-8
-    with np.errstate(invalid="ignore", divide="ignore"):
-        ku = np.where(small, 1.0 - 0.5 * xu, -np.expm1(-xu) / xu)
-    vals[~sub_split] = ku @ _GL_W
-    return np.bincount(edge, weights=0.5 * h * vals, minlength=len(ell))
+    out = np.zeros(len(ell))
+    load = ell * (rmax + _GL_C0)
+    todo = np.ones(len(ell), dtype=bool)
+    for p, rho in _GL_TIERS:
+        sel = np.flatnonzero(todo & (load <= rho) & (ell <= 1.0))
+        todo[sel] = False
+        if len(sel):
+            x, w = _GL_RULES[p]
+            out[sel] = 0.5 * ell[sel] * _gl_sum(t1[sel], ell[sel], d[sel], split[sel], x, w)
+    rest = np.flatnonzero(todo)
+    if len(rest):
+        ell, t1, d, rmax, split = ell[rest], t1[rest], d[rest], rmax[rest], split[rest]
+        nsub = np.ceil(ell * np.maximum((rmax + _GL_C0) / _GL_RHO, 1.0)).astype(np.int64)
+        edge = np.repeat(np.arange(len(ell)), nsub)
+        h = (ell / nsub)[edge]
+        j = np.arange(len(edge)) - np.repeat(np.cumsum(nsub) - nsub, nsub)
+        vals = _gl_sum(t1[edge] + h * j, h, d[edge], split[edge], _GL_X, _GL_W)
+        out[rest] = np.bincount(edge, weights=0.5 * h * vals, minlength=len(ell))
+    return out
+
+
+def _gl_sum(
+    a: np.ndarray, h: np.ndarray, d: np.ndarray, split: np.ndarray, x: np.ndarray, w: np.ndarray
+) -> np.ndarray:
+    """``Σ_k w_k k(τ_k)`` on the intervals ``[a, a + h]`` (nodes ``x`` on [-1, 1])."""
+    tau = (a + 0.5 * h)[:, None] + (0.5 * h)[:, None] * x
+    xx = 0.5 * (tau * tau + (d * d)[:, None])
+    vals = np.empty(len(a))
+    if split.any():
+        xs = xx[split]
+        with np.errstate(under="ignore"):
+            vals[split] = -(np.exp(-xs) / xs) @ w
+    if not split.all():
+        xu = xx[~split]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ku = np.where(xu < 1e-8, 1.0 - 0.5 * xu, -np.expm1(-xu) / xu)
+        vals[~split] = ku @ w
+    return vals
 
 
 def _whitened_moments(

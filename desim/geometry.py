@@ -189,7 +189,7 @@ def _check_points(pts: np.ndarray, reg: _Region, act: np.ndarray | None) -> None
     n = len(pts)
     if n == 0:
         return
-    if n <= 32:
+    if n <= 8:  # plain Python beats numpy's per-call overhead here
         lst = pts.tolist()
         lim, edges = reg.lim, reg.edges
         for k, (x, y) in enumerate(lst):
@@ -206,12 +206,16 @@ def _check_points(pts: np.ndarray, reg: _Region, act: np.ndarray | None) -> None
                 if (xa - xb) ** 2 + (ya - yb) ** 2 <= tol2:
                     raise ValueError(f"points[{ka}] and points[{kb}] coincide: {[xa, ya]}")
         return
-    bad = np.flatnonzero(~np.isfinite(pts).all(axis=1))
-    if len(bad):
-        raise ValueError(f"points[{bad[0]}] is not finite: {pts[bad[0]].tolist()}")
-    out = np.flatnonzero(np.max(pts @ reg.normals.T - reg.offsets, axis=1) > reg.lim)
-    if len(out):
-        raise ValueError(f"points[{out[0]}] = {pts[out[0]].tolist()} is outside the region")
+    if not math.isfinite(float(pts.sum())):
+        bad = np.flatnonzero(~np.isfinite(pts).all(axis=1))
+        if len(bad):
+            raise ValueError(f"points[{bad[0]}] is not finite: {pts[bad[0]].tolist()}")
+    x, y = pts[:, 0], pts[:, 1]
+    for nx, ny, off in reg.edges:  # k cheap 1-D passes beat an (n, 2) @ (2, k) matmul
+        s = nx * x + ny * y
+        if s.max() > off + reg.lim:
+            k = int(np.argmax(s > off + reg.lim))
+            raise ValueError(f"points[{k}] = {pts[k].tolist()} is outside the region")
     sub = pts if act is None else pts[act]
     pair = _coincident(sub, reg.tol)
     if pair is not None:
@@ -221,10 +225,10 @@ def _check_points(pts: np.ndarray, reg: _Region, act: np.ndarray | None) -> None
 
 def _coincident(P: np.ndarray, tol: float) -> tuple[int, int] | None:
     """A pair of rows closer than ``tol``, found from the x-sorted gaps (fast when none)."""
+    if not np.any(np.diff(np.sort(P[:, 0])) <= tol):
+        return None
     order = np.argsort(P[:, 0], kind="stable")
     close = np.diff(P[order, 0]) <= tol
-    if not close.any():
-        return None
     cand = np.unique(np.concatenate([order[:-1][close], order[1:][close]]))
     for a, b in sorted(cKDTree(P[cand]).query_pairs(tol)):
         return int(cand[a]), int(cand[b])
@@ -410,22 +414,38 @@ def voronoi_cell(
     pts, reg, act = _prepare(points, region, active)
     n = len(pts)
     i = _index(i, n)
-    P = pts.tolist()
-    px, py = P[i]
+    px, py = pts[i].tolist()
     if len(act) <= _SMALL_N:
         idx = act.tolist()
         if active is not None and i not in idx:
             return _EMPTY.copy()
+        P = pts.tolist()
         cand = sorted([((P[j][0] - px) ** 2 + (P[j][1] - py) ** 2, j) for j in idx if j != i])
+        poly = _clip_cell(px, py, cand, P, reg)
     else:
         if active is not None and not np.any(act == i):
             return _EMPTY.copy()
-        others = act[act != i]
-        d2 = ((pts[others] - pts[i]) ** 2).sum(axis=1)
-        order = np.argsort(d2, kind="stable")
-        cand = list(zip(d2[order].tolist(), others[order].tolist(), strict=True))
-    poly = _clip_cell(px, py, cand, P, reg)
+        poly = _cell_among_many(pts, i, act[act != i], reg)
     return np.array([(x, y) for x, y, _ in poly]).reshape(-1, 2)
+
+
+def _cell_among_many(pts: np.ndarray, i: int, others: np.ndarray, reg: _Region) -> Poly:
+    """One cell against many generators: clip by the nearest 24 first, more only if needed."""
+    px, py = pts[i].tolist()
+    d2 = ((pts[others] - pts[i]) ** 2).sum(axis=1)
+    m = len(others)
+    k = min(m, 24)
+    while True:
+        near = np.argpartition(d2, k - 1)[:k] if k < m else np.arange(m)
+        near = near[np.argsort(d2[near], kind="stable")]
+        js = others[near]
+        cand = list(zip(d2[near].tolist(), js.tolist(), strict=True))
+        P = dict(zip(js.tolist(), pts[js].tolist(), strict=True))
+        poly = _clip_cell(px, py, cand, P, reg)  # type: ignore[arg-type]
+        r2 = max(((x - px) ** 2 + (y - py) ** 2 for x, y, _ in poly), default=0.0)
+        if k >= m or cand[-1][0] > 4.0 * r2:  # every farther bisector misses the cell
+            return poly
+        k = min(m, 4 * k)
 
 
 def _neighbour_sets(flat: _Flat, reg: _Region, n: int) -> list[frozenset[int]]:

@@ -410,7 +410,10 @@ def voronoi_flat(
     # Fan triangles around v never overlap, so their centroids' angles order them strictly
     # (circumcentres may coincide for cocircular points; centroids cannot).
     g = (a + b + c)[t] / 3.0 - X[v]
-    order = np.lexsort((np.arctan2(g[:, 1], g[:, 0]), v))
+    # One float key (vertex, angle) sorts ~10x faster than lexsort; its angle resolution,
+    # ~1e-16 * 8m rad, only matters for slivers, whose misordering the caller's partition
+    # check would catch (the cell area changes), falling back to plain clipping.
+    order = np.argsort(v * 8.0 + np.arctan2(g[:, 1], g[:, 0]))
     verts = cc[t[order]]
     labels = prev[order]
     counts = np.bincount(v, minlength=m)

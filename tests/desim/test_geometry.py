@@ -34,6 +34,12 @@ def grid(region: np.ndarray, m: int) -> tuple[np.ndarray, float]:
     return q[inside], float(h[0] * h[1])
 
 
+def sym_diff(a, b) -> float:
+    """Area of the symmetric difference, on a 1e-12 grid (GEOS overlay robustness)."""
+    b = b if isinstance(b, shapely.Geometry) else Polygon(b)
+    return float(shapely.area(shapely.symmetric_difference(a, b, grid_size=1e-12)))
+
+
 def nearest(q: np.ndarray, P: np.ndarray, act: np.ndarray) -> np.ndarray:
     d2 = ((q[:, None, :] - P[act][None]) ** 2).sum(-1)
     return act[np.argmin(d2, axis=1)]
@@ -88,10 +94,11 @@ def check_cells(P, region, active, cells):
         polys[i] = poly
     total = sum(p.area for p in polys.values())
     assert total == pytest.approx(Q.area, rel=1e-9)
-    # Pairwise overlaps of zero area (shapely.union_all is not robust enough to use here:
-    # GEOS 3.14 loses a quarter of the area on one hypothesis example; pairwise is exact).
+    # Pairwise overlaps of zero area. GEOS 3.14's floating overlay is not robust for cells
+    # sharing an edge whose ends differ by an ulp (union_all lost 8% of Q, an intersection
+    # returned a whole cell, on hypothesis examples), so snap to a 1e-12 grid.
     arr = np.array(list(polys.values()), dtype=object)
-    overlap = shapely.area(shapely.intersection(arr[:, None], arr[None, :]))
+    overlap = shapely.area(shapely.intersection(arr[:, None], arr[None, :], grid_size=1e-12))
     np.fill_diagonal(overlap, 0.0)
     assert overlap.max(initial=0.0) < 1e-12
     # Cells are the Voronoi cells: sample points lie in the cell of their nearest generator.
@@ -137,7 +144,7 @@ def test_every_path_gives_the_same_cells(path, n, monkeypatch):
     cells = G.voronoi_cells(P)
     check_cells(P, G.UNIT_SQUARE, None, cells)
     for c, r in zip(cells, ref, strict=True):
-        assert Polygon(c).symmetric_difference(r).area < 1e-12
+        assert sym_diff(Polygon(c), r) < 1e-12
 
 
 def test_voronoi_cell_matches_all_cells():
@@ -149,7 +156,7 @@ def test_voronoi_cell_matches_all_cells():
         for i in range(n):
             one = G.voronoi_cell(P, i, active=act)
             if i in act:
-                assert Polygon(one).symmetric_difference(Polygon(cells[i])).area < 1e-12
+                assert sym_diff(Polygon(one), Polygon(cells[i])) < 1e-12
             else:
                 assert one.shape == (0, 2)
 
@@ -219,6 +226,7 @@ def test_neighbours_match_shared_frontiers():
 @given(configs(max_n=12), st.sampled_from(["uniform", "gauss"]))
 def test_cost_and_centroids_match_grid(cfg, kind):
     P, region, active = cfg
+    note(f"P={P.tolist()!r} {active=!r}")
     dens = Uniform() if kind == "uniform" else GaussianMixture.isotropic([[0.4, 0.6]], 0.15)
     t = G.tessellate(P, region, dens, active)
     act = np.arange(len(P)) if active is None else active
@@ -226,14 +234,17 @@ def test_cost_and_centroids_match_grid(cfg, kind):
     w = dens(q) * h
     own = nearest(q, P, act)
     d2 = ((q - P[own]) ** 2).sum(1)
-    # Midpoint rule: ψ is continuous, so J is O(h²); a cell's mass and centroid carry O(h)
-    # errors from its boundary pixels (measured up to 1.6e-4 in mass at h = 1/400, against
-    # dblquad; precise density checks live in test_density.py).
+    # Midpoint rule: ψ is continuous, so J is O(h²). A cell's mass is off by at most the
+    # pixels its boundary crosses: h/2 x perimeter x max φ, and that bound is reached
+    # when a cell edge is axis-aligned (two generators on one edge of Q), so use it.
     assert t.total_cost == pytest.approx(float(w @ d2), rel=2e-4, abs=1e-6)
+    hl = np.sqrt(h)
     for i in act:
         sel = own == i
         mass = w[sel].sum()
-        assert t.mass[i] == pytest.approx(mass, rel=5e-3, abs=3e-4)
+        per = Polygon(t.cells[i]).length
+        phimax = w[sel].max() / h if sel.any() else 0.0
+        assert abs(t.mass[i] - mass) <= 0.5 * hl * per * phimax * 1.2 + 1e-9
         if mass > 1e-2:
             c = (w[sel, None] * q[sel]).sum(0) / mass
             assert np.allclose(t.centroid[i], c, atol=3e-3)
@@ -378,7 +389,7 @@ def test_clip_halfplane_against_shapely():
             assert got.shape == (0, 2)
         else:
             assert pg.polygon_area(got) == pytest.approx(ref.area, rel=1e-12)
-            assert Polygon(got).symmetric_difference(ref).area < 1e-12
+            assert sym_diff(Polygon(got), ref) < 1e-12
     sq = G.UNIT_SQUARE
     assert G.clip_halfplane(sq, [1, 0], 2.0).shape == (4, 2)  # untouched
     assert G.clip_halfplane(sq, [1, 0], 0.0).shape == (0, 2)  # only an edge remains
