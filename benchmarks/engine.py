@@ -65,7 +65,8 @@ def scenario_for(n: int, help_on: bool):
     if n == 3:
         sc = load("paper-fig1")
     else:
-        sc = load("random", [f"fleet.count={n}"])
+        # Dense fleets need small bodies: 1000 discs of radius 0.02 exceed the square.
+        sc = load("random", [f"fleet.count={n}", f"fleet.radius={min(0.02, 0.15 / n**0.5)}"])
     if help_on:
         sc = load("paper-fig5") if n == 3 else sc
     return sc

@@ -476,6 +476,31 @@ class _Local:
         return t if t <= 1.0 else math.inf
 
 
+def _reachable(sx, sy, gx, gy, c, rho, k, d, margin):
+    """Obstacles whose influence zone the flow from ``start`` can reach (exact filter).
+
+    η never increases along the -∇η flow, and η(q) >= f(γ(q)) with f(γ) = γ/(γ^k+1)^(1/k)
+    (β <= 1).  So the whole path lies in γ <= f^-1(η(start)), the disc around the goal of
+    radius R with R^(2k) = η_s^k / (1 - η_s^k); an obstacle whose zone (ρ + d) misses that
+    disc has β_j = 1 along the path and can be dropped (multiplying by 1.0 is exact).
+    With hundreds of vehicles this removes nearly all of them before the kernels run.
+    """
+    r = np.hypot(c[:, 0] - sx, c[:, 1] - sy) - rho  # clearances at the start
+    zone = r < d
+    beta = 1.0
+    if zone.any():
+        s2 = (r[zone] ** 2 - d * d) ** 2
+        beta = float(np.prod(1.0 - (1.0 + d**4) / d**4 * s2 / (s2 + 1.0)))
+    gk = ((sx - gx) ** 2 + (sy - gy) ** 2) ** k
+    ek = gk / (gk + beta) if gk + beta > 0 else 1.0  # η(start)^k
+    if not ek < 1.0 - 1e-12 or (r <= 0).any():
+        return c, rho
+    radius = (ek / (1.0 - ek)) ** (1.0 / (2.0 * k))
+    gap = np.hypot(c[:, 0] - gx, c[:, 1] - gy) - rho - d
+    keep = gap < radius + margin
+    return c[keep], rho[keep]
+
+
 def flow_path(start, goal, centres, radii, config: NavigationConfig, region=None) -> FlowPath:
     """Integrate the -∇η flow from ``start`` to its local minimum (seed Section V.B).
 
@@ -510,6 +535,8 @@ def flow_path(start, goal, centres, radii, config: NavigationConfig, region=None
     gx, gy = _point(goal, "goal").tolist()
     c, rho = _obstacles(centres, radii)
     k, d, h_max = config.k, config.d, config.step
+    if len(rho) > _SMALL:
+        c, rho = _reachable(sx, sy, gx, gy, c, rho, k, d, margin=4.0 * h_max)
     kinv, d2, lam = 1.0 / k, d * d, (1.0 + d**4) / d**4
     tol = config.goal_tolerance
     h_min = min(h_max, tol) * 1e-2

@@ -39,7 +39,7 @@ def initial_positions(scenario: Scenario, rng: np.random.Generator) -> np.ndarra
     """Initial positions (n, 2): the given ones, or seeded rejection sampling.
 
     Random placement keeps ``fleet.margin`` from the boundary, clear of static obstacles,
-    and at least four body radii (or 0.01) between vehicles.
+    and vehicles four body radii apart (less in dense fleets, never under three).
     """
     fleet = scenario.fleet
     if fleet.placement == "given":
@@ -48,7 +48,9 @@ def initial_positions(scenario: Scenario, rng: np.random.Generator) -> np.ndarra
     normals, offsets = _halfplanes(region)
     lo, hi = region.min(axis=0), region.max(axis=0)
     n = fleet.size
-    sep = max(4 * fleet.radius, 0.01)
+    area = 0.5 * abs(np.cross(region, np.roll(region, -1, axis=0)).sum())
+    # Four body radii apart, relaxed for dense fleets, but never closer than contact.
+    sep = max(3 * fleet.radius, min(max(4 * fleet.radius, 0.01), 0.5 * np.sqrt(area / n)))
     centres = np.array([o.center for o in scenario.obstacles], float).reshape(-1, 2)
     radii = np.array([o.radius for o in scenario.obstacles], float)
     pts: list[np.ndarray] = []
