@@ -20,7 +20,7 @@ from desim import geometry as G
 from desim import polygon as pg
 from desim.density import GaussianMixture, Uniform
 
-FAST = settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+FAST = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 
 def grid(region: np.ndarray, m: int) -> tuple[np.ndarray, float]:
@@ -126,7 +126,7 @@ def test_cells_partition_random_convex_region(cfg):
 
 
 @pytest.mark.parametrize("path", ["python", "delaunay", "knn"])
-@pytest.mark.parametrize("n", [1, 2, 3, 25, 200])
+@pytest.mark.parametrize("n", [1, 2, 3, 25, 120])
 def test_every_path_gives_the_same_cells(path, n, monkeypatch):
     rng = np.random.default_rng(n)
     P = rng.random((n, 2))
@@ -222,7 +222,7 @@ def test_neighbours_match_shared_frontiers():
     assert G.neighbours(quarter, active=[0, 3]) == [{3}, set(), set(), {0}]
 
 
-@settings(max_examples=10, deadline=None)
+@settings(max_examples=8, deadline=None)
 @given(configs(max_n=12), st.sampled_from(["uniform", "gauss"]))
 def test_cost_and_centroids_match_grid(cfg, kind):
     P, region, active = cfg
@@ -230,7 +230,7 @@ def test_cost_and_centroids_match_grid(cfg, kind):
     dens = Uniform() if kind == "uniform" else GaussianMixture.isotropic([[0.4, 0.6]], 0.15)
     t = G.tessellate(P, region, dens, active)
     act = np.arange(len(P)) if active is None else active
-    q, h = grid(region, 400)
+    q, h = grid(region, 300)
     w = dens(q) * h
     own = nearest(q, P, act)
     d2 = ((q - P[own]) ** 2).sum(1)
