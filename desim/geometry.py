@@ -316,7 +316,7 @@ def _cells_knn(pts: np.ndarray, reg: _Region, act: np.ndarray) -> list[Poly]:
             d, idx = np.atleast_1d(d).tolist(), np.atleast_1d(idx).tolist()
             cand = [(dd * dd, int(act[j])) for dd, j in zip(d, idx, strict=True) if j != a]
             poly = _clip_cell(P[i][0], P[i][1], cand, P, reg)
-            r2 = max((x - P[i][0]) ** 2 + (y - P[i][1]) ** 2 for x, y, _ in poly)
+            r2 = max(((x - P[i][0]) ** 2 + (y - P[i][1]) ** 2 for x, y, _ in poly), default=0.0)
             if k >= m or cand[-1][0] > 4.0 * r2:  # farther generators cannot clip
                 break
             k = min(m, 2 * k)
@@ -368,8 +368,11 @@ def _flat_cells(pts: np.ndarray, reg: _Region, act: np.ndarray) -> _Flat:
         return _Flat.from_polys(act, _cells_knn(pts, reg, act))
 
 
-def _split(flat: _Flat, n: int) -> list[np.ndarray]:
-    out = [_EMPTY.copy() for _ in range(n)]
+def _split(flat: _Flat, n: int, readonly: bool = False) -> list[np.ndarray]:
+    """Per-generator views into the flat vertex buffer (read-only views if ``readonly``)."""
+    if readonly:
+        flat.verts.setflags(write=False)  # views inherit it: one call instead of n
+    out = [_EMPTY if readonly else _EMPTY.copy() for _ in range(n)]
     ends = (flat.starts + flat.counts).tolist()
     for i, s, e in zip(flat.act.tolist(), flat.starts.tolist(), ends, strict=True):
         out[i] = flat.verts[s:e]
@@ -530,11 +533,12 @@ def tessellate(
     if len(act) <= _SMALL_N and type(dens) is Uniform:
         P = pts.tolist()
         polys = _cells_small(P, reg, act.tolist())
-        cells = [_EMPTY.copy() for _ in range(n)]
+        cells = [_EMPTY] * n
         v = float(dens.value)
         for i, poly in zip(act.tolist(), polys, strict=True):
             a, fx, fy, s2 = pg.moments_py(poly, P[i][0], P[i][1])
             cells[i] = np.array([(x, y) for x, y, _ in poly]).reshape(-1, 2)
+            cells[i].setflags(write=False)
             mass[i], cost[i] = v * a, v * s2
             centroid[i] = (P[i][0] + fx / a, P[i][1] + fy / a)
         return _freeze(tuple(cells), mass, centroid, cost)
@@ -550,11 +554,12 @@ def tessellate(
             area, af, _ = pg.moments_batch(flat.verts, flat.starts, gen)
             c[zero] = gen[zero] + af[zero] / area[zero, None]
         centroid[act] = c
-    return _freeze(tuple(_split(flat, n)), mass, centroid, cost)
+    return _freeze(tuple(_split(flat, n, readonly=True)), mass, centroid, cost)
 
 
 def _freeze(cells, mass, centroid, cost) -> Tessellation:
-    for arr in (mass, centroid, cost, *cells):
+    """Read-only arrays (the cells already are) in an immutable value object."""
+    for arr in (mass, centroid, cost):
         arr.setflags(write=False)
     return Tessellation(cells, mass, centroid, cost, float(cost.sum()))
 
