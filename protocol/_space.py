@@ -94,7 +94,7 @@ class LocalSpace:
         self.memo: dict[tuple[int, int], tuple[int, tuple[int, ...], tuple[str, ...]]] = {}
         self.transitions: dict[tuple[int, int], tuple[tuple[str, str, str], ...]] = {}
         self._succ: dict[int, frozenset[int]] = {}
-        self._dead: dict[tuple[int, int], bool] = {}
+        self.dead_memo: dict[tuple[int, int], bool] = {}
         self._universe = self._build_universe(requesters)
         self.fault_eid = [self.eid(FaultDetected(point_of(v))) for v in range(vehicles)]
         self.recover_eid = self.eid(RecoveryDetected())
@@ -259,7 +259,7 @@ class LocalSpace:
     def dead(self, k: int, item: int) -> bool:
         """Whether ``item`` is a no-op for receiver state ``k`` and all its futures."""
         key = (k, item)
-        hit = self._dead.get(key)
+        hit = self.dead_memo.get(key)
         if hit is not None:
             return hit
         # iterative closure: dead iff a no-op in every reachable local state
@@ -269,7 +269,7 @@ class LocalSpace:
         result = True
         while todo and result:
             c = todo.pop()
-            known = self._dead.get((c, item))
+            known = self.dead_memo.get((c, item))
             if known is False:
                 result = False
                 break
@@ -286,6 +286,6 @@ class LocalSpace:
                         todo.append(c2)
         if result:
             for c in seen:
-                self._dead[(c, item)] = True
-        self._dead[key] = result
+                self.dead_memo[(c, item)] = True
+        self.dead_memo[key] = result
         return result

@@ -156,7 +156,7 @@ def explore(
         if prop not in first:
             first[prop] = (sid, detail, step)
 
-    dead_memo = sp._dead
+    dead_memo = sp.dead_memo
     # the memo of local steps the exploration itself took (its keys give the coverage)
     used: dict[tuple[int, int], tuple[int, tuple[int, ...], tuple[str, ...]]] = {}
     item_dst = sp.item_dst

@@ -127,7 +127,12 @@ class MachineState:
 
 @dataclass(frozen=True, slots=True)
 class Transition:
-    """One state change a step passed through (the driver records all of them)."""
+    """One state change a step passed through (the driver records all of them).
+
+    ``role`` is the role of ``from_state`` (a fault switches helper -> requester);
+    ``trigger`` is the event kind, or ``auto`` when leaving a transient state;
+    ``episode`` the episode in play (the requester's own, or the one served).
+    """
 
     role: str
     from_state: str

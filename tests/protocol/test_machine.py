@@ -476,3 +476,39 @@ def test_paper_decisions_ignore_episode_ids(shift, case):
     _, actions, transitions = step(start, moved, ProtocolConfig())
     assert " ".join(t.to_state for t in transitions) == path
     assert _summary(actions) == acts
+
+
+def _universe(v: int) -> list:
+    """Events vehicle ``v`` may get from vehicles 0..2 (episodes 1-2 of each)."""
+    out: list = [FAULT, RECOVER, REACHED]
+    for s in range(3):
+        if s == v:
+            continue
+        for e in (s * 1_000_000 + 1, s * 1_000_000 + 2):
+            out += [req(src=s, e=e), resp(src=s, dst=v, e=e), resp(src=s, dst=v, e=e, cost=1.5)]
+            out += [offer(src=s, dst=v, e=e), offer(src=s, dst=v, e=e, cost=0.25)]
+            out += [acc(src=s, dst=v, e=e), dec(src=s, dst=v, e=e), conf(src=s, dst=v, e=e)]
+    return out
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    variant=st.sampled_from(["paper", "hardened"]),
+    vehicle=st.sampled_from([0, 1]),
+    picks=st.lists(st.integers(min_value=0, max_value=10**6), min_size=1, max_size=40),
+)
+def test_any_event_sequence_keeps_the_machine_consistent(variant, vehicle, picks):
+    """Fuzz: never an exception, and a waiting state always has its timer armed."""
+    config = ProtocolConfig(variant=variant, exit_on_waypoint=True)
+    var = VARIANTS[variant]
+    universe = [e for e in _universe(vehicle) if variant == "hardened" or "Confirm" not in repr(e)]
+    s = initial_state(vehicle, config)
+    for p in picks:
+        events = universe + [TimerFired(n, t) for n, t in s.timers]
+        s, _, transitions = step(s, events[p % len(events)], config)
+        for t in transitions:
+            assert var.roles[t.from_state] and var.roles[t.to_state]
+        timer = var.waiting.get(s.role_state)
+        assert timer is None or timer in dict(s.timers), s
+        assert s.role_state not in var.transient
+        assert s.faulty == (var.roles[s.role_state] == "requester")
