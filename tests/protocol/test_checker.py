@@ -195,8 +195,9 @@ def test_truncation_and_bad_arguments():
     [
         ("paper", {"max_episodes": 1, "loss": True}),
         ("hardened", {"max_episodes": 1, "loss": True}),
-        ("paper", {"helpers": 1, "loss": True, "duplication": True}),
-        ("hardened", {"helpers": 1, "duplication": True}),
+        ("paper", {"helpers": 1, "loss": True, "duplication": True, "max_episodes": 1}),
+        ("hardened", {"helpers": 1, "duplication": True, "max_episodes": 1}),
+        ("hardened", {"helpers": 1}),
     ],
 )
 def test_fast_checker_matches_a_naive_bfs(variant, options):
