@@ -88,8 +88,20 @@ def encode_table(table: pd.DataFrame | pa.Table) -> bytes:
     """
     if isinstance(table, pd.DataFrame):
         table = _to_table(table)
+    # Measured on the Figure 5 sweep: byte-stream-split floats compress ~20% better
+    # (times, on a regular grid, stay dictionary-encoded), and min/max statistics of the
+    # ~100 `runs` columns cost a third of a small shard; `run_id` keeps them for filters.
+    floats = [f.name for f in table.schema if pa.types.is_floating(f.type) and f.name != "t"]
+    others = [f.name for f in table.schema if f.name not in floats]
     sink = pa.BufferOutputStream()
-    pq.write_table(table, sink, compression="zstd")
+    pq.write_table(
+        table,
+        sink,
+        compression="zstd",
+        use_dictionary=others,
+        use_byte_stream_split=floats or False,
+        write_statistics=[c for c in ("run_id",) if c in table.schema.names],
+    )
     return sink.getvalue().to_pybytes()
 
 

@@ -72,9 +72,10 @@ __all__ = [
 ]
 
 #: Runs per chunk are chosen so one chunk is estimated to take this long.  The fixed cost
-#: of a chunk (task dispatch, Parquet encoding, five fsync-ed files) measured ~60 ms, so it
-#: stays under 1% of a chunk; and one Parquet footer per table per chunk is amortized.
-CHUNK_TARGET_S = 10.0
+#: of a chunk (task dispatch, Parquet encoding, five fsync-ed files) measured ~60 ms, far
+#: under 5%; the five Parquet footers per chunk (~10 KB for `runs`) are what needs long
+#: chunks: at 12 runs per chunk they were 3 of the 25 KB a Figure 5 run takes.
+CHUNK_TARGET_S = 30.0
 #: Estimated engine cost per vehicle per simulated second at a 0.1 s sensing period
 #: (measured: 3 vehicles, 60 s, faults on: ~0.4 s).  Only the chunk size depends on it.
 _COST_PER_VEHICLE_SECOND = 2.5e-3
@@ -191,7 +192,8 @@ class SwarmSpec(_Frozen):
 
     Rates are uniform in the stated ranges; fault, partition and outage windows start
     uniformly in the first half of the run and last 10-40% of it (a fault is permanent
-    with probability ``permanent``).  A feature left off keeps the base scenario's value.
+    with probability ``permanent``).  A feature left off keeps the base scenario's value;
+    drawn faults replace the base's unless ``keep_base_faults``.
     """
 
     features: list[SwarmFeature] = Field(default_factory=lambda: list(SWARM_FEATURES))
@@ -201,6 +203,7 @@ class SwarmSpec(_Frozen):
         default_factory=lambda: ["navigation", "stuck"], min_length=1
     )
     permanent: Annotated[float, Field(ge=0, le=1)] = 0.3
+    keep_base_faults: bool = False  # append drawn faults to the base's instead of replacing
     loss: Range = (0.0, 0.3)
     duplication: Range = (0.0, 0.1)
     noise_sigma: Range = (0.0, 0.005)
@@ -263,7 +266,8 @@ def draw_swarm(
                     {"vehicle": vehicle, "kind": kind, "start": start}
                     | ({} if permanent else {"end": end})
                 )
-            out["faults"] = faults
+            base = [f.model_dump(mode="json") for f in scenario.faults]
+            out["faults"] = (base if spec.keep_base_faults else []) + faults
         elif feature == "partition":
             start, end = window(rng)
             members = sorted(int(v) for v in rng.permutation(n)[: int(rng.integers(1, n))])
@@ -480,37 +484,41 @@ def load_spec(
         raise SweepError(_one_line(exc, label)) from None
 
 
-def _set_path(data: dict[str, Any], dotted: str, value: Any) -> None:
-    """Set ``dotted`` (``a.b``, list items by index ``faults.0.start``) to ``value``."""
-    parts = dotted.split(".")
-    if not all(parts):
-        raise ValueError(f"empty component in {dotted!r}")
-    node: Any = data
-    for depth, part in enumerate(parts):
-        last = depth == len(parts) - 1
-        if isinstance(node, list):
-            if not part.isdigit() or int(part) >= len(node):
-                raise ValueError(f"{dotted}: no list item {'.'.join(parts[: depth + 1])}")
-            if last:
-                node[int(part)] = copy.deepcopy(value)
-            else:
-                node = node[int(part)]
-        elif isinstance(node, dict):
-            if last:
-                node[part] = copy.deepcopy(value)
-            else:
-                node = node.setdefault(part, {})
-        else:
-            raise ValueError(f"{dotted}: {'.'.join(parts[:depth])} is not a table")
+def _with_path(node: Any, parts: list[str], value: Any, dotted: str, depth: int = 0) -> Any:
+    """A copy of ``node`` with ``parts`` set to ``value``; only the path is copied.
+
+    The base table is shared by every run of a sweep, so copying just the containers
+    along the path (instead of a deep copy per run) keeps planning 10^4 runs fast.
+    """
+    if depth == len(parts):
+        return copy.deepcopy(value)
+    part, where = parts[depth], ".".join(parts[: depth + 1])
+    if isinstance(node, list):
+        if not part.isdigit() or int(part) >= len(node):
+            raise ValueError(f"{dotted}: no list item {where}")
+        out = list(node)
+        out[int(part)] = _with_path(node[int(part)], parts, value, dotted, depth + 1)
+        return out
+    if isinstance(node, dict):
+        child = node.get(part, {}) if depth + 1 < len(parts) else None
+        return {**node, part: _with_path(child, parts, value, dotted, depth + 1)}
+    raise ValueError(f"{dotted}: {'.'.join(parts[:depth])} is not a table")
 
 
 def build_scenario(base: dict[str, Any], params: dict[str, Any] | str, label: str) -> Scenario:
-    """The scenario of one run: ``base`` with ``params`` applied in key order, validated."""
+    """The scenario of one run: ``base`` with ``params`` applied in key order, validated.
+
+    ``params`` maps dotted keys (list items by index: ``faults.0.start``) to values, as a
+    dict or its canonical JSON text (the plan's ``params`` column).
+    """
     values = json.loads(params) if isinstance(params, str) else params
-    data = copy.deepcopy(base)
+    data: Any = base
     try:
         for key in sorted(values):  # prefixes first: `network` before `network.loss`
-            _set_path(data, key, values[key])
+            parts = key.split(".")
+            if not all(parts):
+                raise ValueError(f"empty component in {key!r}")
+            data = _with_path(data, parts, values[key], key)
     except ValueError as exc:
         raise SweepError(f"{label}: {exc}") from None
     return load_dict(data, label)
@@ -576,7 +584,7 @@ def make_plan(spec: SweepSpec, where: Path | None = None, label: str | None = No
     runs: list[PlannedRun] = []
     cache: dict[str, Scenario] = {}
     types: dict[str, str | None] = {}
-    typed: set[str] = set()
+    typed: set[tuple[tuple[str, str], ...]] = set()
     R = spec.replications
     for point, combo in enumerate(itertools.product(*grids)):
         for rep in range(R):
@@ -592,8 +600,10 @@ def make_plan(spec: SweepSpec, where: Path | None = None, label: str | None = No
                 features = ",".join(on)
                 sc = _validated(base, params, cache, f"{label}: run {r} (swarm)")
             text = _canon(params)
-            if text not in typed:
-                typed.add(text)
+            # Column names and types depend on which keys a run sets and their types only.
+            shape = tuple(sorted((k, type(v).__name__) for k, v in params.items()))
+            if shape not in typed:
+                typed.add(shape)
                 _merge_types(types, sc.flat())
             runs.append(PlannedRun(r, point, rep, text, features))
     size = spec.chunk_size or auto_chunk_size(

@@ -1,0 +1,141 @@
+"""Sweep benchmark (issue 7): throughput, parallel efficiency and dataset size.
+
+    python benchmarks/sweep.py [--runs 200] [--spec fig5-swarm] [--no-baseline] [--repeat 1]
+
+Runs the first ``--runs`` runs of a sweep spec (default the built-in ``fig5-swarm``: the
+randomized Figure 5 workload, 3 vehicles, 60 s, every feature on, timeseries at 1 s)
+with 1 and with 2 local worker processes into fresh directories, and measures in the
+same process, as the baseline, the engine alone: ``simulate`` called in a plain loop on
+the first runs of the same plan.  It prints
+
+* per-run engine time (median) and the runner's overhead over it with 1 worker;
+* wall time and runs/s with 1 and 2 workers, and the 2-worker parallel efficiency
+  ``T1 / (2 T2)`` (target >= 85 %);
+* bytes per run of the dataset (all files, plan and metadata included);
+* an EXTRAPOLATION to ``--target`` runs (default 10,000: target < 20 min with 2 workers
+  and < 200 MB), linear in the measured rate, start-up included, so slightly pessimistic.
+
+The machine is shared (other jobs use the same cores): figures are noisy; the load
+average before and after is printed so a reading can be judged.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from desim import simulate
+from desim.rng import run_seed_sequence
+from scenarios.loader import load_dict
+from scenarios.runner import run_sweep
+from scenarios.sweep import (
+    auto_chunk_size,
+    build_scenario,
+    estimate_run_seconds,
+    load_spec,
+    make_plan,
+    read_spec,
+)
+
+
+def dataset_bytes(out: Path) -> int:
+    return sum(p.stat().st_size for p in out.rglob("*") if p.is_file())
+
+
+def engine_baseline(spec_table: dict, runs: int) -> list[float]:
+    """Seconds per run of the bare engine loop over the first ``runs`` planned runs."""
+    spec, where = load_spec(spec_table)
+    plan = make_plan(spec, where)
+    times = []
+    for pr in plan.runs[:runs]:
+        sc = build_scenario(plan.base, pr.params, "bench")
+        seq = run_seed_sequence(plan.root_seed, pr.run_id)
+        t0 = time.perf_counter()
+        simulate(sc, plan.root_seed, run_id=pr.run_id, seed_sequence=seq, baseline=spec.baseline)
+        times.append(time.perf_counter() - t0)
+    return times
+
+
+def timed_sweep(spec_table: dict, workers: int, root: Path) -> tuple[float, int, int]:
+    out = root / f"w{workers}"
+    shutil.rmtree(out, ignore_errors=True)
+    t0 = time.perf_counter()
+    report = run_sweep(spec_table, out, workers=workers, progress=False)
+    wall = time.perf_counter() - t0
+    if report.complete != report.planned:
+        raise SystemExit(f"sweep incomplete: {report}")
+    return wall, dataset_bytes(out), report.error
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--runs", type=int, default=200, help="runs per measured sweep")
+    ap.add_argument("--spec", default="fig5-swarm", help="built-in sweep name or TOML path")
+    ap.add_argument("--no-baseline", action="store_true", help="skip the no-help baseline runs")
+    ap.add_argument("--repeat", type=int, default=1, help="repetitions (medians are printed)")
+    ap.add_argument("--target", type=int, default=10_000, help="runs to extrapolate to")
+    ap.add_argument("--engine-sample", type=int, default=12, help="runs in the engine loop")
+    args = ap.parse_args()
+
+    table, _, where = read_spec(args.spec)
+    if where is not None and not Path(table["base"]).is_absolute():
+        candidate = where / table["base"]
+        table["base"] = str(candidate) if candidate.is_file() else table["base"]
+    table = {**table, "replications": args.runs, "factors": {}}
+    if args.no_baseline:
+        table["baseline"] = False
+    # Chunks as the full-size sweep would cut them, so overhead and bytes extrapolate.
+    probe = make_plan(load_spec(table)[0])
+    full = estimate_run_seconds(load_dict(probe.base), bool(table.get("baseline", True)))
+    table.setdefault("chunk_size", auto_chunk_size(args.target, full))
+    plan = make_plan(load_spec(table)[0])
+    print(
+        f"spec {args.spec}: {args.runs} runs, chunk size {plan.chunk_size} "
+        f"({plan.n_chunks} chunks), baseline {'off' if args.no_baseline else 'on'}, "
+        f"cores {os.cpu_count()}, load average {os.getloadavg()[0]:.2f}"
+    )
+
+    per_run = engine_baseline(table, min(args.engine_sample, args.runs))
+    t_run = statistics.median(per_run)
+    mean_run = statistics.fmean(per_run)
+    print(f"engine alone (baseline): median {t_run:.3f} s/run, mean {mean_run:.3f} s/run")
+
+    walls: dict[int, list[float]] = {1: [], 2: []}
+    sizes: list[int] = []
+    errors = 0
+    with tempfile.TemporaryDirectory(prefix="desim-bench-") as tmp:
+        for _ in range(args.repeat):
+            for workers in (1, 2):
+                wall, size, err = timed_sweep(table, workers, Path(tmp))
+                walls[workers].append(wall)
+                sizes.append(size)
+                errors += err
+    t1, t2 = statistics.median(walls[1]), statistics.median(walls[2])
+    bytes_per_run = statistics.median(sizes) / args.runs
+    eff = t1 / (2 * t2)
+    overhead = t1 / (args.runs * mean_run) - 1
+    print(
+        f"1 worker : {t1:8.1f} s  {args.runs / t1:6.2f} runs/s  "
+        f"overhead vs engine loop {overhead:+.1%} (includes process start-up)"
+    )
+    print(
+        f"2 workers: {t2:8.1f} s  {args.runs / t2:6.2f} runs/s  speed-up {t1 / t2:.2f}x  "
+        f"efficiency {eff:.1%} (target >= 85%)"
+    )
+    print(f"dataset  : {bytes_per_run / 1024:.1f} KiB per run; error runs {errors}")
+    est_s = t2 * args.target / args.runs
+    est_mb = bytes_per_run * args.target / 1e6
+    print(
+        f"EXTRAPOLATED from {args.runs} runs to {args.target}: {est_s / 60:.1f} min with 2 "
+        f"workers (target < 20), {est_mb:.0f} MB (target < 200)"
+    )
+    print(f"load average after: {os.getloadavg()[0]:.2f} (shared machine: figures are noisy)")
+
+
+if __name__ == "__main__":
+    main()
