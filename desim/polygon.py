@@ -1,8 +1,10 @@
-"""Convex-polygon kernels: half-plane clipping and exact uniform moments.
+"""Convex-polygon kernels: half-plane clipping, exact uniform moments, batched Voronoi cells.
 
 These are the building blocks of the bounded Voronoi cells of eq. (1) (a cell is the region
 Q clipped by one half-plane per competing generator) and of the closed-form integrals used
-for a uniform density in eq. (2) (DESIGN 3.1). Two flavours of each kernel exist:
+for a uniform density in eq. (2) (DESIGN 3.1); :func:`voronoi_flat` builds all cells at
+once from one Delaunay triangulation. desim.geometry is the public, validated API on top.
+Two flavours of each kernel exist:
 
 * a plain-Python one on lists of ``(x, y, label)`` tuples, which beats numpy for the
   handful of vertices of a single cell (numpy's per-call overhead is ~1 µs);
