@@ -153,6 +153,24 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return EXIT_OK if report.ok else EXIT_FOUND
 
 
+def cmd_shrink(args: argparse.Namespace) -> int:
+    from scenarios.loader import ScenarioError
+    from scenarios.shrink import scenario_toml, shrink, write_regression_test
+
+    try:
+        result = shrink(args.dir, args.run_id, prop=args.property, max_simulations=args.max_runs)
+    except ScenarioError as exc:
+        raise BadInput(str(exc)) from None
+    print(f"run {args.run_id} violates {result.property} ({result.shrunk.protocol.variant})")
+    print(f"before: {result.before}")
+    print(f"after:  {result.after}  ({result.simulations} candidate runs)")
+    print("violations:\n" + "\n".join(f"  {x}" for x in result.violations))
+    print("shrunk scenario (TOML):\n" + scenario_toml(result.shrunk))
+    path = write_regression_test(result, args.out)
+    print(f"regression test written to {path}")
+    return EXIT_OK
+
+
 def cmd_report(args: argparse.Namespace) -> int:
     from analysis.report import write_report
 
@@ -235,6 +253,14 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("run_id", type=_nonneg_int)
     rp.add_argument("--plot", action="store_true", help="also write a PNG of the replay")
     rp.set_defaults(fn=cmd_replay)
+
+    sh = sub.add_parser("shrink", help="shrink a violating run and write a regression test")
+    sh.add_argument("dir", help="a sweep or `desim run` dataset directory")
+    sh.add_argument("run_id", type=_nonneg_int)
+    sh.add_argument("--property", help="the violated property to keep (default: the first)")
+    sh.add_argument("--out", default="tests/regressions", help="directory of the test file")
+    sh.add_argument("--max-runs", type=_pos_int, default=400, help="candidate run budget")
+    sh.set_defaults(fn=cmd_shrink)
 
     rep = sub.add_parser("report", help="write a self-contained HTML report of a dataset")
     rep.add_argument("dir", help="dataset directory (a sweep or a `desim run` output)")
