@@ -141,13 +141,11 @@ def _run(scenario: Scenario, seq: np.random.SeedSequence, run_id: int):
     return simulate(scenario, run_id=run_id, seed_sequence=seq, baseline=False)
 
 
-def violates(
-    scenario: Scenario, prop: str, seq: np.random.SeedSequence, run_id: int = 0
-) -> bool:
+def violates(scenario: Scenario, prop: str, seq: np.random.SeedSequence, run_id: int = 0) -> bool:
     """Whether ``scenario`` run with ``seq`` violates ``prop`` (an exception counts as no)."""
     try:
         return int(_run(scenario, seq, run_id).run.get(f"violations_{prop}", 0) or 0) > 0
-    except Exception:  # noqa: BLE001 - a candidate that crashes is not a counterexample
+    except Exception:  # a candidate that crashes is not a counterexample
         return False
 
 
@@ -275,7 +273,7 @@ class _Oracle:
             self.calls += 1
             try:
                 sc = load_dict(data, "shrink candidate")
-            except Exception:  # noqa: BLE001 - an invalid candidate is simply rejected
+            except Exception:  # an invalid candidate is simply rejected
                 self._memo[key] = False
             else:
                 self._memo[key] = violates(sc, self.prop, self.seq(), self.run_id)
@@ -336,7 +334,7 @@ def shrink_scenario(
         # 2. elements: ddmin over faults, partitions and outages together.
         elements = [(k, e) for k, path in _ELEMENTS for e in _get(data, path)]
         if elements:
-            kept = _ddmin(elements, lambda sub: oracle(_with_elements(data, sub)))
+            kept = _ddmin(elements, lambda sub, d=data: oracle(_with_elements(d, sub)))
             data = _with_elements(data, kept)
         # 3. numbers.
         n = Scenario.model_validate(data).fleet.size
@@ -517,11 +515,11 @@ def regression_test_source(result: ShrinkResult, *, hardened_clean: bool | None 
     variant = result.shrunk.protocol.variant
     if variant == "paper":
         body = (
-            f'    # The seed\'s protocol as written breaks {result.property} here.\n'
+            f"    # The seed's protocol as written breaks {result.property} here.\n"
             f'    assert _violations("paper") > 0\n'
         )
         if hardened_clean:
-            body += '    # The hardened variant must not (it did not when this was generated).\n'
+            body += "    # The hardened variant must not (it did not when this was generated).\n"
             body += '    assert _violations("hardened") == 0\n'
     else:
         body = (
@@ -550,7 +548,9 @@ def regression_test_source(result: ShrinkResult, *, hardened_clean: bool | None 
     )  # fmt: skip
 
 
-def write_regression_test(result: ShrinkResult, directory: str | Path = "tests/regressions") -> Path:
+def write_regression_test(
+    result: ShrinkResult, directory: str | Path = "tests/regressions"
+) -> Path:
     """Write the regression test of ``result`` under ``directory``; returns the path.
 
     Named ``test_<property>_<label>_run<run id>.py``; the directory gets an ``__init__.py``.
