@@ -626,16 +626,17 @@ def _eq5_lines(
     """
     P = pts.tolist()
     others = [k for k in K.tolist() if k != i]
-    for k in others:
-        if (P[k][0] - tgt[0]) ** 2 + (P[k][1] - tgt[1]) ** 2 <= reg.tol**2:
-            raise ValueError(f"target {list(tgt)} coincides with points[{k}]")
+    # A target on another generator k: i would share k's cell, covering nothing k does
+    # not, so V' is empty (line1 = 0) and line1 - line2 = J(P \ i) - J(P) >= 0, which
+    # is exactly ΔJ.  (Seen in runs: a re-request naming a p* a helper already holds.)
+    occupied = any((P[k][0] - tgt[0]) ** 2 + (P[k][1] - tgt[1]) ** 2 <= reg.tol**2 for k in others)
     px, py = P[i]
 
     def cell_of(x: float, y: float) -> Poly:
         cand = sorted(((P[k][0] - x) ** 2 + (P[k][1] - y) ** 2, k) for k in others)
         return _clip_cell(x, y, cand, P, reg)
 
-    V, V2 = cell_of(px, py), cell_of(*tgt)
+    V, V2 = cell_of(px, py), ([] if occupied else cell_of(*tgt))
     W = pg.intersect_py(V2, [(x, y) for x, y, _ in V]) if V and V2 else []
     # Each term: (polygon, reference point, weight in line1, weight in line2).
     terms: list[tuple[Poly, tuple[float, float], float, float]] = [

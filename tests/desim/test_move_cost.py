@@ -137,6 +137,20 @@ def test_degenerate_moves():
         )
 
 
+def test_target_on_another_vehicle_is_exact_and_never_accepted():
+    """Moving i onto vehicle k: V' is empty, line1 = 0, and the difference is the exact
+    ΔJ = J(P without i) - J(P) >= 0, so eq. (5) never accepts it (found by the stress
+    sweeps: a re-request can name a p* that a helper already holds)."""
+    P = np.array([[0.2, 0.2], [0.7, 0.3], [0.5, 0.8], [0.3, 0.6]])
+    for scope in ("exact", "local"):
+        t = G.move_cost_terms(P, G.UNIT_SQUARE, None, 1, P[2], scope=scope)
+        assert t.line1 == 0.0
+        assert t.line1 - t.line2 > 0
+    exact = G.move_cost_terms(P, G.UNIT_SQUARE, None, 1, P[2], scope="exact")
+    gap = G.coverage_cost(np.delete(P, 1, axis=0)) - G.coverage_cost(P)
+    assert exact.line1 - exact.line2 == pytest.approx(gap, abs=1e-12)
+
+
 def test_bad_arguments():
     P = np.array([[0.2, 0.2], [0.8, 0.3], [0.5, 0.9]])
     sq = G.UNIT_SQUARE
@@ -148,8 +162,6 @@ def test_bad_arguments():
         G.move_cost_line1(P, sq, None, 0, [1.5, 0.5])
     with pytest.raises(ValueError, match="target must be a finite point"):
         G.move_cost_line2(P, sq, None, 0, [np.nan, 0.5])
-    with pytest.raises(ValueError, match=r"coincides with points\[1\]"):
-        G.move_cost_terms(P, sq, None, 0, P[1])
     with pytest.raises(ValueError, match="known must contain the helper i = 0"):
         G.move_cost_line1(P, sq, None, 0, [0.5, 0.5], known=[1, 2])
     with pytest.raises(ValueError, match="active index 7 out of range"):

@@ -65,12 +65,9 @@ def test_paper_violations_are_found(stress):
     assert (runs.loc[runs["protocol.variant"] == "paper", "status"] == "violation").sum() >= 3
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="engine bug: eq. (5) cost raises 'target ... coincides with points[k]' when a "
-    "vehicle already sits at p* (desim/radio.py helper_term/requester_term)",
-)
 def test_no_run_errors(stress):
+    # Was an engine bug found by this sweep: eq. (5) raised when a vehicle already sat at
+    # p* (a re-request naming a point a helper holds); now an exact, never-accepted move.
     _, runs = stress
     assert (runs["status"] == "error").sum() == 0
 
