@@ -170,12 +170,19 @@ class World:
 
     def centroid_of(self, i: int, P: np.ndarray, known: np.ndarray) -> np.ndarray:
         """Centroid of V_i as vehicle i computes it from its knowledge (seed II.C)."""
+        c = None
         if P is self.pos and np.array_equal(known, self.alive | (np.arange(self.n) == i)):
             if self.alive[i]:
-                return self.tessellation().centroid[i]
-        cell = voronoi_cell(P, i, self.region, np.flatnonzero(known))
-        mass, first, _ = self.density.moments(cell)
-        return np.asarray(first, float) / mass if mass > 0 else P[i].copy()
+                c = self.tessellation().centroid[i]
+        if c is None:
+            cell = voronoi_cell(P, i, self.region, np.flatnonzero(known))
+            mass, first, _ = self.density.moments(cell)
+            c = np.asarray(first, float) / mass if mass > 0 else P[i]
+        if not np.all(np.isfinite(c)):
+            # An empty cell (another vehicle on the very same point, e.g. two helpers sent
+            # to one p*): stay put rather than steer to nowhere.
+            c = P[i]
+        return np.array(c, dtype=float)
 
     def obstacles_for(
         self, i: int, P: np.ndarray, known: np.ndarray
