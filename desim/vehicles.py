@@ -21,8 +21,9 @@ import math
 
 import numpy as np
 
-#: Plans shorter than this (region units) leave the vehicle at rest.
-REST = 1e-7
+#: Default rest distance (region units): a plan shorter than this leaves the vehicle at
+#: rest.  The world uses the navigation's goal tolerance ("at the goal" for the planner).
+REST = 1e-4
 
 __all__ = ["REST", "Plans", "clamp_to_region", "step_single_integrator", "step_unicycle"]
 
@@ -34,7 +35,8 @@ class Plans:
     plan is exhausted (the vehicle is at its goal).
     """
 
-    def __init__(self, n: int) -> None:
+    def __init__(self, n: int, rest: float = REST) -> None:
+        self.rest = rest
         self.paths: list[np.ndarray] = [np.zeros((0, 2)) for _ in range(n)]
         self.index = np.zeros(n, dtype=np.int64)
         self.target = np.zeros((n, 2))
@@ -43,9 +45,10 @@ class Plans:
     def set(self, i: int, path: np.ndarray) -> None:
         """Replace vehicle ``i``'s plan; ``path[0]`` is where it was planned from."""
         self.paths[i] = path
-        # A plan shorter than REST is "at the goal": not moving keeps positions (and so
-        # the shared tessellation) unchanged once the fleet has settled.
-        if len(path) < 2 or (len(path) == 2 and abs(path[1] - path[0]).max() < REST):
+        # A plan shorter than `rest` is "at the goal": holding still keeps positions (and
+        # so the shared tessellation and every plan) unchanged once the fleet has settled,
+        # instead of creeping through Lloyd's asymptotic tail forever.
+        if len(path) < 2 or (len(path) == 2 and abs(path[1] - path[0]).max() < self.rest):
             self.active[i] = False
             return
         self.index[i] = 1

@@ -103,7 +103,7 @@ class World:
         self.waypoint: list[np.ndarray | None] = [None] * n
         self.stalled = np.zeros(n, dtype=bool)  # planner found a trap (p~* != p*)
         self.path_length = np.zeros(n)
-        self.plans = Plans(n)
+        self.plans = Plans(n, rest=scenario.navigation.goal_tolerance)
         self._plan_key: list[tuple | None] = [None] * n
         self._last_path: list[FlowPath | None] = [None] * n
         self.version = 0  # bumped at every motion step; keys the shared tessellation
