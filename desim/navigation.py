@@ -441,17 +441,20 @@ class _Local:
     the path has moved ``margin`` away, then the set is rebuilt.
     """
 
-    def __init__(self, c, rho, obs, d, margin):
-        self.c, self.rho, self.all, self.d, self.margin = c, rho, obs, d, margin
-        self.many = len(obs) > _SMALL
+    def __init__(self, c, rho, d, margin):
+        self.c, self.rho, self.d, self.margin = c, rho, d, margin
+        self.many = len(rho) > _SMALL
+        # Tuples only for what is used: with many obstacles, for the local subset (building
+        # them for all of a 1000-vehicle fleet at every call dominated the run time).
+        self.all = None if self.many else _tuples(c, rho, d)
         self.cx = self.cy = math.inf
-        self.obs = obs
+        self.obs = self.all
 
     def at(self, x, y):
         if self.many and math.hypot(x - self.cx, y - self.cy) > self.margin:
             gap = np.hypot(self.c[:, 0] - x, self.c[:, 1] - y) - self.rho
-            idx = np.flatnonzero(gap < self.d + 2.0 * self.margin).tolist()
-            self.obs = [self.all[i] for i in idx]
+            idx = np.flatnonzero(gap < self.d + 2.0 * self.margin)
+            self.obs = _tuples(self.c[idx], self.rho[idx], self.d)
             self.cx, self.cy = x, y
         return self.obs
 
@@ -540,8 +543,7 @@ def flow_path(start, goal, centres, radii, config: NavigationConfig, region=None
     kinv, d2, lam = 1.0 / k, d * d, (1.0 + d**4) / d**4
     tol = config.goal_tolerance
     h_min = min(h_max, tol) * 1e-2
-    obs_all = _tuples(c, rho, d)
-    local = _Local(c, rho, obs_all, d, max(4.0 * h_max, 0.25 * d))
+    local = _Local(c, rho, d, max(4.0 * h_max, 0.25 * d))
     poly = _region_edges(region) if region is not None else None
 
     pts = [(sx, sy)]
@@ -571,7 +573,7 @@ def flow_path(start, goal, centres, radii, config: NavigationConfig, region=None
 
     # Start in collision: step radially out (η is flat there, so the flow says nothing).
     clear = 0.5 * min(h_max, d)
-    for _ in range(len(obs_all) + 1):
+    for _ in range(len(rho) + 1):
         worst, j = 0.0, -1
         for i, (cx, cy, p, _) in enumerate(local.at(qx, qy)):
             r = math.hypot(qx - cx, qy - cy) - p
