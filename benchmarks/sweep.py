@@ -11,6 +11,9 @@ the first runs of the same plan.  It prints
 * per-run engine time (median) and the runner's overhead over it with 1 worker;
 * wall time and runs/s with 1 and 2 workers, and the 2-worker parallel efficiency
   ``T1 / (2 T2)`` (target >= 85 %);
+* CPU seconds (driver + reaped workers) of each sweep: the work the runner adds with a
+  second worker, and how far the 2-worker wall time is from CPU / 2 (1.00 means both
+  cores were ours all along; above it, other jobs took them);
 * bytes per run of the dataset (all files, plan and metadata included);
 * an EXTRAPOLATION to ``--target`` runs (default 10,000: target < 20 min with 2 workers
   and < 200 MB), linear in the measured rate, start-up included, so slightly pessimistic.
@@ -23,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import shutil
 import statistics
 import tempfile
@@ -61,15 +65,25 @@ def engine_baseline(spec_table: dict, runs: int) -> list[float]:
     return times
 
 
-def timed_sweep(spec_table: dict, workers: int, root: Path) -> tuple[float, int, int]:
+def _cpu() -> float:
+    """CPU seconds of this process and of its reaped children (the pool's workers)."""
+    own, kids = (
+        resource.getrusage(resource.RUSAGE_SELF),
+        resource.getrusage(resource.RUSAGE_CHILDREN),
+    )
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+def timed_sweep(spec_table: dict, workers: int, root: Path) -> tuple[float, float, int, int]:
+    """Wall and CPU seconds, dataset bytes and error runs of one fresh sweep."""
     out = root / f"w{workers}"
     shutil.rmtree(out, ignore_errors=True)
-    t0 = time.perf_counter()
+    c0, t0 = _cpu(), time.perf_counter()
     report = run_sweep(spec_table, out, workers=workers, progress=False)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, _cpu() - c0
     if report.complete != report.planned:
         raise SystemExit(f"sweep incomplete: {report}")
-    return wall, dataset_bytes(out), report.error
+    return wall, cpu, dataset_bytes(out), report.error
 
 
 def main() -> None:
@@ -106,16 +120,19 @@ def main() -> None:
     print(f"engine alone (baseline): median {t_run:.3f} s/run, mean {mean_run:.3f} s/run")
 
     walls: dict[int, list[float]] = {1: [], 2: []}
+    cpus: dict[int, list[float]] = {1: [], 2: []}
     sizes: list[int] = []
     errors = 0
     with tempfile.TemporaryDirectory(prefix="desim-bench-") as tmp:
-        for _ in range(args.repeat):
-            for workers in (1, 2):
-                wall, size, err = timed_sweep(table, workers, Path(tmp))
+        for rep in range(args.repeat):
+            for workers in (1, 2) if rep % 2 == 0 else (2, 1):  # alternate against drift
+                wall, cpu, size, err = timed_sweep(table, workers, Path(tmp))
                 walls[workers].append(wall)
+                cpus[workers].append(cpu)
                 sizes.append(size)
                 errors += err
     t1, t2 = statistics.median(walls[1]), statistics.median(walls[2])
+    c1, c2 = statistics.median(cpus[1]), statistics.median(cpus[2])
     bytes_per_run = statistics.median(sizes) / args.runs
     eff = t1 / (2 * t2)
     overhead = t1 / (args.runs * mean_run) - 1
@@ -126,6 +143,10 @@ def main() -> None:
     print(
         f"2 workers: {t2:8.1f} s  {args.runs / t2:6.2f} runs/s  speed-up {t1 / t2:.2f}x  "
         f"efficiency {eff:.1%} (target >= 85%)"
+    )
+    print(
+        f"CPU work : {c1:.1f} s with 1 worker, {c2:.1f} s with 2 ({c2 / c1 - 1:+.1%}); "
+        f"2-worker wall / (CPU / 2) = {t2 / (c2 / 2):.2f} (1.00 = both cores ours throughout)"
     )
     print(f"dataset  : {bytes_per_run / 1024:.1f} KiB per run; error runs {errors}")
     est_s = t2 * args.target / args.runs

@@ -104,7 +104,7 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
 
 def cmd_sweep(args: argparse.Namespace) -> int:
     from scenarios.loader import ScenarioError
-    from scenarios.runner import SweepInterrupted, run_sweep
+    from scenarios.runner import SweepFailed, SweepInterrupted, run_sweep
     from scenarios.sweep import load_spec
 
     try:
@@ -125,6 +125,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     except SweepInterrupted as exc:
         print(f"desim sweep: {exc}", file=sys.stderr)
         return 130
+    except SweepFailed as exc:
+        print(f"desim sweep: {exc}", file=sys.stderr)
+        return EXIT_FOUND
     rate = report.ran / report.wall_s if report.wall_s > 0 else 0.0
     print(
         f"sweep {report.name}: {report.complete} of {report.planned} runs complete "

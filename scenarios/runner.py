@@ -33,7 +33,7 @@ import threading
 import time
 import traceback
 from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -61,7 +61,16 @@ from scenarios.sweep import (
     make_plan,
 )
 
-__all__ = ["ChunkOutput", "ChunkTask", "SweepInterrupted", "SweepReport", "run_chunk", "sweep"]
+__all__ = [
+    "ChunkOutput",
+    "ChunkTask",
+    "SweepFailed",
+    "SweepInterrupted",
+    "SweepReport",
+    "run_chunk",
+    "run_sweep",
+    "sweep",
+]
 
 FORMAT = "desim-sweep/1"
 _STR = pa.large_string()  # what pandas' "string" dtype becomes, so shards agree
@@ -111,6 +120,11 @@ _TAGS = {"bool": pa.bool_(), "int64": pa.int64(), "float64": pa.float64(), "stri
 
 class SweepInterrupted(Exception):
     """The sweep was stopped (Ctrl-C / SIGTERM); ``str()`` says how to resume."""
+
+
+class SweepFailed(RuntimeError):
+    """The engine failed (a worker process died, the cluster went away); finished chunks
+    are kept and ``str()`` says how to resume."""
 
 
 @dataclass(frozen=True)
@@ -291,6 +305,12 @@ def run_chunk(task: ChunkTask) -> ChunkOutput:
 
 # --------------------------------------------------------------------------- engines
 
+_WINDOW = 2  # chunks in flight per worker: one running, one queued so none idles
+
+
+def _take(it: Iterator[ChunkTask], n: int) -> list[ChunkTask]:
+    return [t for _, t in zip(range(n), it, strict=False)]
+
 
 class _Inline:
     def __init__(self) -> None:
@@ -307,16 +327,28 @@ class _Inline:
 class _Local:
     def __init__(self, workers: int) -> None:
         self.workers = workers
+        self.closed = False
         self.pool = ProcessPoolExecutor(
             workers, mp_context=mp.get_context("spawn"), initializer=_worker_init
         )
 
     def run(self, tasks: list[ChunkTask]) -> Iterator[ChunkOutput]:
-        futures = [self.pool.submit(run_chunk, t) for t in tasks]
-        for fut in as_completed(futures):
-            yield fut.result()
+        # A bounded window of submitted chunks, so finished results (Parquet bytes) are
+        # dropped as soon as written instead of accumulating with their futures.
+        todo, pending = iter(tasks), set()
+        while True:
+            while len(pending) < _WINDOW * self.workers and (task := next(todo, None)):
+                pending.add(self.pool.submit(run_chunk, task))
+            if not pending:
+                return
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                yield fut.result()
 
     def close(self, terminate: bool = False) -> None:
+        if self.closed:
+            return
+        self.closed = True
         if terminate:
             # Python 3.11 has no public way to kill pool workers mid-task.
             procs = list((getattr(self.pool, "_processes", None) or {}).values())
@@ -352,21 +384,30 @@ class _Dask:
             )
             self.client = Client(self.cluster)
         self.workers = max(1, len(self.client.scheduler_info()["workers"]))
-        self.futures: list = []
+        self.window = _WINDOW * self.workers
+        self.futures: set = set()
 
     def run(self, tasks: list[ChunkTask]) -> Iterator[ChunkOutput]:
         from distributed import as_completed as dask_completed
 
-        self.futures = [self.client.submit(run_chunk, t, pure=False) for t in tasks]
-        for fut in dask_completed(self.futures):
+        todo = iter(tasks)
+        first = [self.client.submit(run_chunk, t, pure=False) for t in _take(todo, self.window)]
+        self.futures = set(first)
+        ready = dask_completed(first)
+        for fut in ready:
             out = fut.result()
             fut.release()
+            self.futures.discard(fut)
+            for task in _take(todo, 1):
+                nxt = self.client.submit(run_chunk, task, pure=False)
+                self.futures.add(nxt)
+                ready.add(nxt)
             yield out
 
     def close(self, terminate: bool = False) -> None:
         with contextlib.suppress(Exception):
             if self.futures:
-                self.client.cancel(self.futures)
+                self.client.cancel(list(self.futures))
             self.client.close()
             if self.cluster is not None:
                 self.cluster.close()
@@ -598,7 +639,8 @@ def sweep(
 ) -> Path:
     """Run (or complete) a sweep into the dataset directory ``out``; returns ``out``.
 
-    See :func:`run_sweep`, which also returns the counts.
+    See :func:`run_sweep`, which also returns the counts.  Local workers are spawned
+    processes: a script calling this must guard it with ``if __name__ == "__main__":``.
     """
     return run_sweep(spec_or_path, out, workers, scheduler, dask_local, resume, limit, progress).out
 
@@ -666,8 +708,10 @@ def run_sweep(
         ]  # fmt: skip
         done = sum(len(plan.chunk_runs(c)) for c in complete)
         ran = _drive(engine, tasks, out, plan, done, counts, errors, progress, source)
-    finally:
+    except BaseException:
         engine.close(terminate=True)
+        raise
+    engine.close()
     complete_now = done + ran
     return SweepReport(
         out=out,
@@ -714,9 +758,23 @@ def _drive(
         bar.set_postfix({k: counts.get(k, 0) for k in keys}, refresh=False)
 
     postfix()
+
+    def where() -> str:
+        cmd = f"desim sweep {shlex.quote(source)} --out {shlex.quote(str(out))} --resume"
+        return f"{done + ran} of {plan.planned} runs complete in {out}; resume with: {cmd}"
+
     try:
         with _sigterm_as_interrupt():
-            for output in engine.run(tasks):
+            outputs = engine.run(tasks)
+            while True:
+                try:
+                    output = next(outputs, None)
+                except Exception as exc:  # from a worker or the cluster, not our writes
+                    engine.close(terminate=True)
+                    name = type(exc).__name__
+                    raise SweepFailed(f"engine failed ({name}: {exc}); {where()}") from exc
+                if output is None:
+                    break
                 with _signals_deferred():  # a stop request waits for the whole shard
                     write_shard_bytes(out, shard_name(output.chunk), output.blobs)
                     for status in output.statuses:
@@ -729,10 +787,7 @@ def _drive(
         engine.close(terminate=True)
         clean_temporaries(out)
         bar.close()
-        total = done + ran
-        cmd = f"desim sweep {shlex.quote(source)} --out {shlex.quote(str(out))} --resume"
-        raise SweepInterrupted(
-            f"interrupted: {total} of {plan.planned} runs complete in {out}; resume with: {cmd}"
-        ) from None
-    bar.close()
+        raise SweepInterrupted(f"interrupted: {where()}") from None
+    finally:
+        bar.close()
     return ran

@@ -373,6 +373,26 @@ def test_limit_then_rerun_completes_exactly_the_missing_runs(tmp_path: Path) -> 
     assert run_sweep(spec, out, workers=0, resume=True, progress=False).ran == 0
 
 
+def test_an_engine_failure_keeps_finished_chunks_and_resumes(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import scenarios.runner as runner
+
+    class DiesAfterOneChunk(runner._Inline):
+        def run(self, tasks):  # like a worker process killed by the OOM killer
+            yield runner.run_chunk(tasks[0])
+            raise BrokenPipeError("worker died")
+
+    spec = {**SPEC, "replications": 5, "chunk_size": 3}  # 10 runs, 4 chunks
+    out = tmp_path / "ds"
+    monkeypatch.setattr(runner, "_engine", lambda *a: DiesAfterOneChunk())
+    with pytest.raises(runner.SweepFailed, match=r"worker died.*3 of 10 runs.*--resume"):
+        run_sweep(spec, out, progress=False)
+    assert [p.name for p in (out / "runs").iterdir()] == ["chunk-000000.parquet"]
+    monkeypatch.undo()
+    assert run_sweep(spec, out, workers=0, progress=False).ran == 7
+
+
 # --------------------------------------------------------------------------- error runs
 
 
