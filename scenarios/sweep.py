@@ -76,8 +76,9 @@ __all__ = [
 #: under 5%; the five Parquet footers per chunk (~10 KB for `runs`) are what needs long
 #: chunks: at 12 runs per chunk they were 3 of the 25 KB a Figure 5 run takes.
 CHUNK_TARGET_S = 30.0
-#: Estimated engine cost per vehicle per simulated second at a 0.1 s sensing period
-#: (measured: 3 vehicles, 60 s, faults on: ~0.4 s).  Only the chunk size depends on it.
+#: Estimated engine cost per vehicle per simulated second at a 0.1 s sensing period.
+#: Rough on purpose (measured, 3 vehicles, 60 s: ~0.4 s for `random`, ~1.1 s for
+#: `paper-fig5` with help on); only the chunk size depends on it, never a result.
 _COST_PER_VEHICLE_SECOND = 2.5e-3
 _MAX_RUNS = 10_000_000
 
@@ -577,7 +578,7 @@ def make_plan(spec: SweepSpec, where: Path | None = None, label: str | None = No
         raise
     except ScenarioError as exc:
         raise SweepError(f"{label}: base: {exc}") from None
-    source = json.loads(json.dumps(base))  # TOML dates etc. would not survive JSON
+    source = json.loads(json.dumps(base))  # the identity recorded in sweep.json
     base = base_sc.model_dump(mode="json")  # resolved, so sweep.json is self-contained
     grid_keys, random_keys = spec.grid_keys, spec.random_keys
     grids = [spec.factors[k].grid for k in grid_keys]  # type: ignore[union-attr]
