@@ -119,32 +119,25 @@ class ProtocolDriver:
         return p
 
     # -------------------------------------------------------------- eq. (5)
-    def _known(self) -> tuple[np.ndarray, np.ndarray]:
-        P, known = self.world.measure(self.i)
-        return P, known
+    def _local_set(self, peer: int) -> tuple[np.ndarray, list[int]]:
+        """This vehicle's measured positions and its eq. (5) set {self, peer} ∪ N_self."""
+        w, me = self.world, self.i
+        P, known = w.measure(me)
+        known = known.copy()
+        known[peer] = True  # the peer is known from its message even if unheard
+        nb = neighbours(P, w.region, np.flatnonzero(known))[me]
+        return P, sorted({me, peer, *nb})
 
     def helper_term(self, j: int, p_star: np.ndarray) -> float:
-        """J_ji (eq. 5, line 2), computed by helper i from {i, j} ∪ N_i."""
-        w, i = self.world, self.i
-        P, known = self._known()
-        if not known[j]:
-            known = known.copy()
-            known[j] = True
-        act = np.flatnonzero(known)
-        nb = neighbours(P, w.region, act)[i]
-        K = sorted({i, j, *nb})
-        return float(move_cost_line2(P, w.region, w.density, i, p_star, known=K))
+        """J_ji (eq. 5, line 2), computed by helper i = self from {i, j} ∪ N_i."""
+        P, K = self._local_set(j)
+        w = self.world
+        return float(move_cost_line2(P, w.region, w.density, self.i, p_star, known=K))
 
     def requester_term(self, helper: int, p_star: np.ndarray) -> float:
         """J_ij (eq. 5, line 1), computed by requester j = self from {i, j} ∪ N_j."""
-        w, j = self.world, self.i
-        P, known = self._known()
-        if not known[helper]:
-            known = known.copy()
-            known[helper] = True
-        act = np.flatnonzero(known)
-        nb = neighbours(P, w.region, act)[j]
-        K = sorted({helper, j, *nb})
+        P, K = self._local_set(helper)
+        w = self.world
         return float(move_cost_line1(P, w.region, w.density, helper, p_star, known=K))
 
     # -------------------------------------------------------------- actions
