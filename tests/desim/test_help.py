@@ -68,9 +68,12 @@ def test_fixed_wait_oscillates_and_near_goal_exit_reduces_it() -> None:
         low = np.minimum.accumulate(cost)
         return float(np.max(cost - low))  # largest rise above the best cost so far
 
+    # Measured: the cost rises 0.042 above its best with the fixed wait, 0.018 with the
+    # near-goal exit; 5 helpers are sent against 3; both end in the same configuration.
     assert rebound(fixed) > 5e-3
-    assert rebound(near) < rebound(fixed)
-    assert near.run["final_cost"] < fixed.run["final_cost"]
+    assert rebound(near) < 0.6 * rebound(fixed)
+    assert near.run["helpers_elected"] < fixed.run["helpers_elected"]
+    assert near.run["final_cost"] <= fixed.run["final_cost"] + 1e-6
 
 
 @pytest.mark.parametrize("variant", ["paper", "hardened"])
