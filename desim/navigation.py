@@ -441,12 +441,15 @@ class _Local:
     the path has moved ``margin`` away, then the set is rebuilt.
     """
 
-    def __init__(self, c, rho, d, margin):
+    def __init__(self, c, rho, d, margin, tuples=None):
         self.c, self.rho, self.d, self.margin = c, rho, d, margin
         self.many = len(rho) > _SMALL
         # Tuples only for what is used: with many obstacles, for the local subset (building
         # them for all of a 1000-vehicle fleet at every call dominated the run time).
-        self.all = None if self.many else _tuples(c, rho, d)
+        if self.many:
+            self.all = None
+        else:
+            self.all = tuples if tuples is not None else _tuples(c, rho, d)
         self.cx = self.cy = math.inf
         self.obs = self.all
 
@@ -537,14 +540,26 @@ def flow_path(start, goal, centres, radii, config: NavigationConfig, region=None
     sx, sy = _point(start, "start").tolist()
     gx, gy = _point(goal, "goal").tolist()
     c, rho = _obstacles(centres, radii)
+    poly = _region_edges(region) if region is not None else None
+    return flow_core(sx, sy, gx, gy, c, rho, config, poly)
+
+
+def flow_core(sx, sy, gx, gy, c, rho, config, poly, tuples=None) -> FlowPath:
+    """:func:`flow_path` on inputs already validated (the engine's per-tick entry).
+
+    ``c (o, 2)``, ``rho (o,)`` are float arrays, ``poly`` is ``region_edges(Q)`` or None;
+    ``tuples``, when given, is ``obstacle_tuples(c, rho, config.d)`` prebuilt by the
+    caller (o <= 8 only), sparing the array round trip.  No checks: garbage in, garbage
+    out; everything outside the engine calls :func:`flow_path`.
+    """
     k, d, h_max = config.k, config.d, config.step
     if len(rho) > _SMALL:
         c, rho = _reachable(sx, sy, gx, gy, c, rho, k, d, margin=4.0 * h_max)
+        tuples = None
     kinv, d2, lam = 1.0 / k, d * d, (1.0 + d**4) / d**4
     tol = config.goal_tolerance
     h_min = min(h_max, tol) * 1e-2
-    local = _Local(c, rho, d, max(4.0 * h_max, 0.25 * d))
-    poly = _region_edges(region) if region is not None else None
+    local = _Local(c, rho, d, max(4.0 * h_max, 0.25 * d), tuples)
 
     pts = [(sx, sy)]
     length = 0.0

@@ -9,15 +9,18 @@ pure functions/objects called from here.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import simpy
 
 from desim.config import Scenario
 from desim.detector import DetectorSample, SignTestDetector
 from desim.geometry import Tessellation, tessellate, voronoi_cell
-from desim.navigation import FlowPath, flow_path, project_goal
+from desim.navigation import FlowPath, _region_edges, flow_core, flow_path, project_goal
 from desim.recording import Recorder
 from desim.rng import Streams
+from desim.sensing import SMALL_FLEET, SmallSensing
 from desim.vehicles import Plans, clamp_to_region, step_single_integrator, step_unicycle
 
 __all__ = ["GOAL_EVENT_DISTANCE", "World", "initial_positions"]
@@ -48,7 +51,8 @@ def initial_positions(scenario: Scenario, rng: np.random.Generator) -> np.ndarra
     normals, offsets = _halfplanes(region)
     lo, hi = region.min(axis=0), region.max(axis=0)
     n = fleet.size
-    area = 0.5 * abs(np.cross(region, np.roll(region, -1, axis=0)).sum())
+    nxt = np.roll(region, -1, axis=0)
+    area = 0.5 * abs(float((region[:, 0] * nxt[:, 1] - nxt[:, 0] * region[:, 1]).sum()))
     # Four body radii apart, relaxed for dense fleets, but never closer than contact.
     sep = max(3 * fleet.radius, min(max(4 * fleet.radius, 0.01), 0.5 * np.sqrt(area / n)))
     centres = np.array([o.center for o in scenario.obstacles], float).reshape(-1, 2)
@@ -128,6 +132,14 @@ class World:
         self.channel = None  # desim.network.Channel when the run uses the network
         self.monitor = None  # protocol invariant monitor, when enabled
         self.drivers: list = []
+        # Small fleets sense on Python floats (desim.sensing: numpy's per-call overhead
+        # was most of a tick); the region was validated by the scenario model.
+        self._small = (
+            SmallSensing(self.region, self.density, scenario.fleet.radius, self.obst_c,
+                         self.obst_r + scenario.fleet.radius, scenario.navigation.d)
+            if n <= SMALL_FLEET else None
+        )  # fmt: skip
+        self._edges = _region_edges(self.region)
 
     # ----------------------------------------------------------------- knowledge
     def measure(self, i: int) -> tuple[np.ndarray, np.ndarray]:
@@ -218,6 +230,8 @@ class World:
         return path
 
     def _sense(self, i: int) -> FlowPath:
+        if self._small is not None:
+            return self._sense_small(i)
         P, known = self.measure(i)
         centroid = self.centroid_of(i, P, known)
         r = self.sc.fleet.radius
@@ -243,6 +257,51 @@ class World:
         if not np.all(np.isfinite(last)) or np.hypot(*(goal - last)) > GOAL_EVENT_DISTANCE:
             self._last_goal_event[i] = goal
             self.rec.event(self.env.now, i, "goal_changed", detail=f"{goal[0]:.4f},{goal[1]:.4f}")
+        return path
+
+    def _sense_small(self, i: int) -> FlowPath:
+        """:meth:`_sense` on Python floats (same steps, same order, same streams)."""
+        P_arr, known_arr = self.measure(i)
+        if P_arr is self.pos and self.alive[i] and np.array_equal(known_arr, self.alive):
+            cx, cy = self.tessellation().centroid[i].tolist()  # shared by the fleet
+            if not (math.isfinite(cx) and math.isfinite(cy)):
+                cx, cy = self.pos[i].tolist()
+            P, known = P_arr.tolist(), known_arr.tolist()
+        else:
+            P, known = P_arr.tolist(), known_arr.tolist()
+            cx, cy = self._small.centroid(P, i, known)
+        if len(self.obst_r):
+            cx, cy = project_goal(
+                (cx, cy), self.obst_c, self.obst_r + self.sc.fleet.radius
+            ).tolist()
+        self.goal[i] = (cx, cy)
+        wp = self.waypoint[i]
+        if wp is None:
+            tx, ty = cx, cy
+        else:
+            tx, ty = wp.tolist()
+        self.target[i] = (tx, ty)
+        cs, rs, tuples = self._small.obstacles(P, i, known)
+        if len(rs) > 8:  # the planner's numpy pre-filter takes arrays
+            c, tuples = np.array(cs, dtype=float).reshape(-1, 2), None
+            rs = np.array(rs, dtype=float)
+        else:
+            c = None
+        path = flow_core(P[i][0], P[i][1], tx, ty, c, rs, self.sc.navigation, self._edges, tuples)
+        self.stalled[i] = path.stalled
+        self.path_length[i] = path.length
+        self.plans.set(i, path.points)
+        if wp is not None and not self.waypoint_reported[i]:
+            if path.length <= max(self.sc.detector.threshold, self.sc.navigation.goal_tolerance):
+                self.waypoint_reported[i] = True
+                self._notify(i, "waypoint_reached")
+        lx, ly = self._last_goal_event[i].tolist()
+        if (
+            not (math.isfinite(lx) and math.isfinite(ly))
+            or math.hypot(cx - lx, cy - ly) > GOAL_EVENT_DISTANCE
+        ):
+            self._last_goal_event[i] = (cx, cy)
+            self.rec.event(self.env.now, i, "goal_changed", detail=f"{cx:.4f},{cy:.4f}")
         return path
 
     def detector_sample(self, i: int, path: FlowPath, P_i: np.ndarray) -> DetectorSample:

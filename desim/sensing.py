@@ -1,0 +1,103 @@
+"""One vehicle's sensing tick on plain Python floats, for small fleets (seed II.C-D).
+
+Every sensing tick vehicle i computes its own Voronoi cell V_i (eq. 1) from the
+positions it measured, the cell's centroid (the goal p*_i, eq. 3) and the obstacle
+discs its navigation function avoids.  With a handful of vehicles numpy's per-call
+overhead is most of that cost: measured at 3 vehicles, ``geometry.voronoi_cell`` plus
+``density.moments`` take 44 µs a tick, of which the clipping and the shoelace sums
+proper take about 6.  The engine therefore calls these kernels on lists.  They are the
+very algorithms of the validated public functions (``polygon.clip_cell_py`` with the
+same candidate order, the same shoelace moments), minus the checks the world makes
+once (a valid region, positions clamped into it); ``tests/desim/test_sensing.py``
+holds them equal.
+
+Pure: no SimPy, no state besides the precomputed region and obstacles.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from desim import polygon as pg
+from desim.density import Uniform
+from desim.geometry import _region
+
+__all__ = ["SMALL_FLEET", "SmallSensing"]
+
+#: Fleets up to this size take the plain-Python path (geometry's own crossover).
+SMALL_FLEET = 20
+
+
+class SmallSensing:
+    """Cell centroids and planner obstacles of one world, on Python lists.
+
+    Parameters
+    ----------
+    region : (m, 2) convex region Q (validated here, once).
+    density : the world's φ; :class:`~desim.density.Uniform` takes the closed form,
+        any other density its own ``moments`` on the cell.
+    body_radius : vehicle radius r (another vehicle is a disc of radius 2r).
+    obst_c, obst_r : (o, 2), (o,) static obstacle discs (radius r already added).
+    d : navigation zone width (``NavigationConfig.d``), for the obstacle tuples.
+    """
+
+    def __init__(self, region, density, body_radius, obst_c, obst_r, d) -> None:
+        reg = _region(region)
+        self._poly = reg.poly
+        self._tol = reg.tol
+        self._tol2 = reg.tol * reg.tol
+        self._density = density
+        self._uniform = type(density) is Uniform
+        self._rv = 2.0 * float(body_radius)
+        self._zone_v = (self._rv + d) ** 2
+        self._static = [
+            (x, y, p, (p + d) ** 2)
+            for (x, y), p in zip(np.asarray(obst_c, float).reshape(-1, 2).tolist(),
+                                 np.asarray(obst_r, float).tolist(), strict=True)
+        ]  # fmt: skip
+
+    def centroid(self, P: list, i: int, known: list) -> tuple[float, float]:
+        """Centroid of V_i among the known generators; ``P[i]`` itself for an empty cell.
+
+        ``P`` is a list of n ``[x, y]``, ``known`` a list of n bools (``known[i]`` true).
+        Raises ``ValueError`` naming both vehicles if a known peer sits on ``P[i]`` (the
+        validated path's "coincide" error).
+        """
+        px, py = P[i]
+        cand = []
+        for j, (qx, qy) in enumerate(P):
+            if known[j] and j != i:
+                d2 = (qx - px) ** 2 + (qy - py) ** 2
+                if d2 <= self._tol2:
+                    raise ValueError(f"points[{i}] and points[{j}] coincide: {[px, py]}")
+                cand.append((d2, j))
+        cand.sort()
+        poly = pg.clip_cell_py(px, py, cand, P, self._poly, self._tol)
+        if len(poly) < 3:
+            return px, py
+        if self._uniform:
+            a, fx, fy, _ = pg.moments_py(poly, px, py)
+            if not a > 0.0:
+                return px, py
+            cx, cy = px + fx / a, py + fy / a
+        else:
+            mass, first, _ = self._density.moments(np.array([(x, y) for x, y, _ in poly]))
+            if not mass > 0.0:
+                return px, py
+            cx, cy = float(first[0]) / mass, float(first[1]) / mass
+        if not (math.isfinite(cx) and math.isfinite(cy)):
+            return px, py
+        return cx, cy
+
+    def obstacles(self, P: list, i: int, known: list) -> tuple[list, list, list]:
+        """Obstacle discs of vehicle i's planner: known peers first, then static discs.
+
+        Returns ``(centres, radii, tuples)`` as lists; ``tuples`` holds the
+        ``(cx, cy, ρ, (ρ + d)²)`` the navigation kernels use.
+        """
+        rv, zv = self._rv, self._zone_v
+        tuples = [(x, y, rv, zv) for j, (x, y) in enumerate(P) if known[j] and j != i]
+        tuples.extend(self._static)
+        return [(t[0], t[1]) for t in tuples], [t[2] for t in tuples], tuples
