@@ -2,9 +2,11 @@
 
 Per vehicle: a sensing loop (own period and phase: measure, goal, replan; every
 ``detector.period`` it also feeds the sign-test detector) and, when enabled, beacon and
-protocol loops (:mod:`desim.protocol_agent`).  Fleet-wide: the motion integrator (one
-vectorized step for all vehicles, equivalent to per-vehicle loops since the dynamics
-are decoupled given the plans), the fault schedule and the timeseries sampler.
+protocol loops (:mod:`desim.protocol_agent`).  Fleet-wide: the fault schedule and the
+timeseries sampler.  Motion has no process of its own: the fixed-step integrator runs
+on demand (:meth:`desim.world.World.sync`), which gives the same trajectory as a process
+ticking every ``motion_step`` because the dynamics are decoupled given the plans and the
+plans change only at events.
 """
 
 from __future__ import annotations
@@ -19,7 +21,6 @@ from desim.world import World
 __all__ = [
     "beacon_process",
     "fault_process",
-    "motion_process",
     "sampler_process",
     "sensing_process",
 ]
@@ -46,14 +47,6 @@ def sensing_process(env: simpy.Environment, world: World, i: int, phase: float) 
                 world.detector_sample(i, path, path.points[0])
             tick += 1
         yield env.timeout(timing.sensing_period)
-
-
-def motion_process(env: simpy.Environment, world: World) -> Proc:
-    """Fixed-step integration of the fleet's dynamics."""
-    dt = world.sc.timing.motion_step
-    while True:
-        yield env.timeout(dt)
-        world.move(dt)
 
 
 def sampler_process(env: simpy.Environment, world: World) -> Proc:

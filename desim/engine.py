@@ -22,7 +22,7 @@ from desim.rng import Streams, run_seed_sequence
 from desim.world import World
 from protocol.invariants import MONITORED
 
-__all__ = ["RunResult", "simulate"]
+__all__ = ["RunResult", "no_help_final_cost", "simulate"]
 
 # Scenario fields already in the run's identity columns.
 _IDENTITY = frozenset({"name", "seed", "description"})
@@ -77,7 +77,6 @@ def build_world(
         from desim.radio import start_radio
 
         start_radio(env, world, ph, help_enabled=help_enabled and scenario.help)
-    env.process(agents.motion_process(env, world))
     if scenario.recording.timeseries:
         env.process(agents.sampler_process(env, world))
     return world
@@ -141,10 +140,7 @@ def simulate(
         # through waypoints: the no-help run of this seed is this very trajectory.
         run["no_help_final_cost"] = final_cost
     elif baseline and help_enabled and scenario.help:
-        base = simulate(
-            scenario, seed, run_id=run_id, seed_sequence=seq, baseline=False, help_enabled=False
-        )
-        run["no_help_final_cost"] = base.run["final_cost"]
+        run["no_help_final_cost"] = no_help_final_cost(scenario, seq, run_id)
     else:
         run["no_help_final_cost"] = final_cost if not (help_enabled and scenario.help) else np.nan
     run["event_digest"] = digest
@@ -163,6 +159,22 @@ def simulate(
     )
 
 
+def no_help_final_cost(scenario: Scenario, seq: np.random.SeedSequence, run_id: int = 0) -> float:
+    """Final cost of the run with the help protocol off: the baseline of DESIGN 5.
+
+    Only the cost is kept, so the run records no timeseries or detector rows and builds no
+    tables: observing the world does not move it (motion is stepped on demand, and
+    recording draws no random numbers), so this equals ``simulate(...,
+    help_enabled=False).run["final_cost"]`` at a fraction of the work.
+    """
+    quiet = scenario.recording.model_copy(update={"timeseries": False, "detector": False})
+    world = build_world(
+        scenario.model_copy(update={"recording": quiet}), seq, run_id=run_id, help_enabled=False
+    )
+    world.env.run(until=scenario.timing.duration)
+    return float(world.tessellation().total_cost)
+
+
 #: The `messages` table's columns (as written by ``Channel.records_frame``).
 MESSAGE_COLUMNS = {
     "run_id": "int64",
@@ -178,5 +190,8 @@ MESSAGE_COLUMNS = {
 }
 
 
+_EMPTY_MESSAGES = pd.DataFrame({c: pd.Series(dtype=t) for c, t in MESSAGE_COLUMNS.items()})
+
+
 def _empty_messages(run_id: int) -> pd.DataFrame:
-    return pd.DataFrame({c: pd.Series(dtype=t) for c, t in MESSAGE_COLUMNS.items()})
+    return _EMPTY_MESSAGES.copy()  # building it from Series took 7 ms a run

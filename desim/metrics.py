@@ -15,6 +15,7 @@ vehicle was farther than the detector's threshold from its goal when the fault b
 from __future__ import annotations
 
 import math
+from collections import Counter
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -42,6 +43,18 @@ REACHED = (
 )
 
 
+def _col(frame: pd.DataFrame, name: str) -> list:
+    """A column as a plain list, missing values as None (rows are few: plain Python
+    loops over them beat pandas masks, whose per-call overhead made this module 16% of
+    a 3-vehicle run)."""
+    s = frame[name]
+    if s.dtype == "string" or s.dtype == object:
+        return [None if x is pd.NA or x is None else x for x in s.tolist()]
+    if isinstance(s.dtype, pd.api.extensions.ExtensionDtype) and s.hasnans:
+        return [None if x is pd.NA else int(x) for x in s.tolist()]
+    return s.tolist()
+
+
 def detection_outcomes(
     events: pd.DataFrame,
     window: float,
@@ -55,31 +68,32 @@ def detection_outcomes(
     run's detector samples) tells how far from its goal a vehicle was when a fault began;
     a fault injected within ``threshold`` of the goal cannot be missed.
     """
-    ev = events
-    inj = ev[(ev["kind"] == "fault_injected") & ev["detail"].isin(["navigation", "stuck"])]
-    clr = ev[(ev["kind"] == "fault_cleared") & ev["detail"].isin(["navigation", "stuck"])]
-    det = ev[ev["kind"] == "fault_detected"]
-    blocks: list[tuple[int, float, float, bool]] = []  # vehicle, start, end, reachable
-    for row in inj.itertuples(index=False):
-        later = clr[(clr["vehicle"] == row.vehicle) & (clr["t"] >= row.t)]
-        end = float(later["t"].min()) if len(later) else math.inf
-        blocks.append((int(row.vehicle), float(row.t), end, True))
+    rows = list(zip(_col(events, "kind"), _col(events, "t"), _col(events, "vehicle"),
+                    _col(events, "detail"), strict=True))  # fmt: skip
+    blocking = ("navigation", "stuck")
+    inj = [(v, t) for k, t, v, d in rows if k == "fault_injected" and d in blocking]
+    clr = [(v, t) for k, t, v, d in rows if k == "fault_cleared" and d in blocking]
+    det = [(t, v, d) for k, t, v, d in rows if k == "fault_detected"]
+    blocks: list[tuple[int, float, float]] = []  # vehicle, start, end
+    for vehicle, start in inj:
+        end = min((t for v, t in clr if v == vehicle and t >= start), default=math.inf)
+        blocks.append((int(vehicle), float(start), float(end)))
     latencies: list[float] = []
     missed = 0
-    for vehicle, start, end, _ in blocks:
-        d = det[(det["vehicle"] == vehicle) & (det["t"] >= start) & (det["t"] <= end + window)]
-        if len(d):
-            latencies.append(float(d["t"].min()) - start)
+    for vehicle, start, end in blocks:
+        first = min((t for t, v, _ in det if v == vehicle and start <= t <= end + window),
+                    default=None)  # fmt: skip
+        if first is not None:
+            latencies.append(float(first) - start)
         else:
             latencies.append(math.nan)
             if end - start > window and start + window < duration:
                 if _far_from_goal(detector, vehicle, start, threshold):
                     missed += 1
     false_alarms = 0
-    for row in det.itertuples(index=False):
-        t, v = float(row.t), int(row.vehicle)
+    for t, v, detail in det:
         real = any(b[0] == v and b[1] <= t and b[2] >= t - window for b in blocks)
-        trapped = isinstance(row.detail, str) and "stalled=True" in row.detail
+        trapped = isinstance(detail, str) and "stalled=True" in detail
         if not (real or trapped):
             false_alarms += 1
     finite = [x for x in latencies if not math.isnan(x)]
@@ -111,37 +125,43 @@ def protocol_outcomes(events: pd.DataFrame, messages: pd.DataFrame) -> dict[str,
     fired, and otherwise had *no candidate* (every response early-rejected, or none).
     ``max_helpers_per_episode`` above 1 means two vehicles headed for one p*.
     """
-    tr = events[events["kind"] == "transition"]
-    req = tr[tr["role"] == "requester"]
-    started = req[req["from_state"] == "SendingRequest"]
-    episodes = [int(e) for e in started["episode"].dropna().unique()]
-    moving = tr[(tr["to_state"] == "MovingToWaypoint") & (tr["from_state"] != "MovingToWaypoint")]
-    per_ep = moving.groupby("episode")["vehicle"].nunique() if len(moving) else pd.Series(dtype=int)
+    cols = ("kind", "t", "vehicle", "role", "from_state", "to_state", "trigger", "episode")
+    tr = [r for r in zip(*(_col(events, c) for c in cols), strict=True) if r[0] == "transition"]
+    req = [r for r in tr if r[3] == "requester"]
+    episodes: list[int] = []
+    for r in req:
+        if r[4] == "SendingRequest" and r[7] is not None and int(r[7]) not in episodes:
+            episodes.append(int(r[7]))
+    helpers: dict[int, set[int]] = {}
+    for r in tr:
+        if r[5] == "MovingToWaypoint" and r[4] != "MovingToWaypoint" and r[7] is not None:
+            helpers.setdefault(int(r[7]), set()).add(int(r[2]))
     succeeded = declined = timed_out = no_candidate = 0
     resolution: list[float] = []
     for e in episodes:
-        mine = req[req["episode"] == e]
-        t0 = float(mine["t"].min())
-        ends = mine[mine["to_state"].isin(["Waiting", "AcceptingRequests"])]
-        if len(ends):
-            resolution.append(float(ends["t"].min()) - t0)
-        if per_ep.get(e, 0) > 0:
+        mine = [r for r in req if r[7] is not None and int(r[7]) == e]
+        t0 = min(float(r[1]) for r in mine)
+        ends = [float(r[1]) for r in mine if r[5] in ("Waiting", "AcceptingRequests")]
+        if ends:
+            resolution.append(min(ends) - t0)
+        if helpers.get(e):
             succeeded += 1
-        elif (mine["trigger"] == "Decline").any():
+        elif any(r[6] == "Decline" for r in mine):
             declined += 1
-        elif (mine["trigger"] == "timeout:reply").any():
+        elif any(r[6] == "timeout:reply" for r in mine):
             timed_out += 1
         else:
             no_candidate += 1
-    with_ep = messages["episode"].notna().sum() if len(messages) else 0
+    with_ep = int(messages["episode"].notna().sum()) if len(messages) else 0
+    sizes = [len(v) for v in helpers.values()]
     return {
         "episodes_started": len(episodes),
         "episodes_succeeded": succeeded,
         "episodes_declined": declined,
         "episodes_timed_out": timed_out,
         "episodes_no_candidate": no_candidate,
-        "helpers_elected": int(per_ep.sum()) if len(per_ep) else 0,
-        "max_helpers_per_episode": int(per_ep.max()) if len(per_ep) else 0,
+        "helpers_elected": sum(sizes),
+        "max_helpers_per_episode": max(sizes, default=0),
         "time_to_resolution_mean": float(np.mean(resolution)) if resolution else math.nan,
         "messages_per_episode": float(with_ep / len(episodes)) if episodes else math.nan,
     }
@@ -173,7 +193,7 @@ def run_outcomes(
         detector=detector,
         threshold=cfg.threshold,
     )
-    fates = messages["fate"].value_counts() if len(messages) else pd.Series(dtype=int)
+    fates = Counter(_col(messages, "fate")) if len(messages) else Counter()
     for fate in (
         "delivered",
         "dropped_loss",

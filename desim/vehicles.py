@@ -25,7 +25,14 @@ import numpy as np
 #: rest.  The world uses the navigation's goal tolerance ("at the goal" for the planner).
 REST = 1e-4
 
-__all__ = ["REST", "Plans", "clamp_to_region", "step_single_integrator", "step_unicycle"]
+__all__ = [
+    "REST",
+    "Plans",
+    "advance_single_integrator",
+    "clamp_to_region",
+    "step_single_integrator",
+    "step_unicycle",
+]
 
 
 class Plans:
@@ -100,6 +107,53 @@ def step_single_integrator(
 
 #: Fleet size below which the motion step uses scalar Python.
 _SMALL = 12
+
+
+def advance_single_integrator(
+    pos: np.ndarray, plans: Plans, moving: np.ndarray, v_max: float, dt: float, steps: int
+) -> bool:
+    """``steps`` consecutive :func:`step_single_integrator` steps (in place).
+
+    The dynamics are decoupled given the plans, so a few vehicles can take their steps one
+    vehicle at a time, on Python floats, with the very operations of ``steps`` fleet-wide
+    steps (each step's distance budget ends at the step: a vertex reached mid-step passes
+    only the rest of *that* step's budget on).  Returns whether any vehicle moved.
+    """
+    idx = np.flatnonzero(moving & plans.active)
+    if idx.size == 0 or steps <= 0:
+        return False
+    if idx.size > _SMALL:
+        for _ in range(steps):
+            if not step_single_integrator(pos, plans, moving, v_max, dt):
+                break
+        return True
+    budget = v_max * dt
+    for i in idx.tolist():
+        x, y = float(pos[i, 0]), float(pos[i, 1])
+        tx, ty = float(plans.target[i, 0]), float(plans.target[i, 1])
+        done = False
+        for _ in range(steps):
+            left = budget
+            while True:
+                dx, dy = tx - x, ty - y
+                L = math.hypot(dx, dy)
+                if L > left:
+                    x += dx * (left / L)
+                    y += dy * (left / L)
+                    break
+                x, y = tx, ty
+                left -= L
+                if left <= 0.0:  # as _advance_scalar: the vertex is passed next step
+                    break
+                if not plans.advance(i):
+                    done = True
+                    break
+                tx, ty = float(plans.target[i, 0]), float(plans.target[i, 1])
+            if done:
+                break
+        pos[i, 0] = x
+        pos[i, 1] = y
+    return True
 
 
 def _advance_scalar(pos: np.ndarray, plans: Plans, i: int, left: float) -> None:

@@ -21,7 +21,7 @@ from desim.navigation import FlowPath, _region_edges, flow_core, flow_path, proj
 from desim.recording import Recorder
 from desim.rng import Streams
 from desim.sensing import SMALL_FLEET, SmallSensing
-from desim.vehicles import Plans, clamp_to_region, step_single_integrator, step_unicycle
+from desim.vehicles import Plans, advance_single_integrator, clamp_to_region, step_unicycle
 
 __all__ = ["GOAL_EVENT_DISTANCE", "World", "initial_positions"]
 
@@ -92,15 +92,15 @@ class World:
         self.obst_c = np.array([o.center for o in scenario.obstacles], float).reshape(-1, 2)
         self.obst_r = np.array([o.radius for o in scenario.obstacles], float)
         init = streams.get("initial")
-        self.pos = initial_positions(scenario, init)
+        self._pos = initial_positions(scenario, init)
         headings = init.uniform(-np.pi, np.pi, size=n)  # drawn always: stable streams
-        self.heading = (
+        self._heading = (
             np.asarray(scenario.fleet.headings, float)
             if scenario.fleet.headings is not None
             else headings
         )
-        self.goal = self.pos.copy()  # coverage goal p*_i (centroid, projected)
-        self.target = self.pos.copy()  # what the planner heads for (goal or waypoint)
+        self.goal = self._pos.copy()  # coverage goal p*_i (centroid, projected)
+        self.target = self._pos.copy()  # what the planner heads for (goal or waypoint)
         self.alive = np.ones(n, dtype=bool)  # False during a total failure
         self.nav_ok = np.ones(n, dtype=bool)  # False during a navigation/stuck fault
         self.fault_kind: list[str | None] = [None] * n
@@ -110,7 +110,10 @@ class World:
         self.plans = Plans(n, rest=scenario.navigation.goal_tolerance)
         self._plan_key: list[tuple | None] = [None] * n
         self._last_path: list[FlowPath | None] = [None] * n
-        self.version = 0  # bumped at every motion step; keys the shared tessellation
+        self.version = 0  # bumped whenever the fleet moved; keys the shared tessellation
+        # Motion is integrated lazily (see `sync`): the next fixed step is due at _t_next.
+        self._dt = scenario.timing.motion_step
+        self._t_next = 0.0 + self._dt
         self._tess: tuple[int, Tessellation] | None = None
         self._last_goal_event = np.full((n, 2), np.nan)
         rec = scenario.recording
@@ -121,7 +124,7 @@ class World:
         self.detector_samples: list[DetectorSample | None] = [None] * n
         self.protocol_state: list[str] = ["-"] * n
         # Beacon knowledge: last heard position and time of each peer, per vehicle.
-        self.heard_pos = np.repeat(self.pos[None, :, :], n, axis=0) if n <= 2000 else None
+        self.heard_pos = np.repeat(self._pos[None, :, :], n, axis=0) if n <= 2000 else None
         self.heard_t = np.full((n, n), -np.inf) if n <= 2000 else None
         # Callbacks (vehicle, kind) for local events: "fault_detected",
         # "recovery_detected" (detector) and "waypoint_reached" (planner).  The radio
@@ -140,6 +143,60 @@ class World:
             if n <= SMALL_FLEET else None
         )  # fmt: skip
         self._edges = _region_edges(self.region)
+
+    # ------------------------------------------------------------------- motion
+    @property
+    def pos(self) -> np.ndarray:
+        """True positions (n, 2) at ``env.now``: every motion step due by now applied."""
+        if self._t_next <= self.env.now:
+            self.sync()
+        return self._pos
+
+    @property
+    def heading(self) -> np.ndarray:
+        """True headings (n,) at ``env.now`` (unicycle; initial draw otherwise)."""
+        if self._t_next <= self.env.now:
+            self.sync()
+        return self._heading
+
+    def sync(self) -> None:
+        """Apply the fixed motion steps due by now: times t_k = t_(k-1) + dt <= ``env.now``.
+
+        The dynamics are decoupled once the plans are fixed (module vehicles), and plans,
+        faults and the live set change only at events, each of which syncs first.  So
+        stepping on demand gives exactly the fixed-step trajectory of a motion process
+        ticking every dt (a step due at the very time of an event comes first), without
+        its 100 SimPy events a second: one step per observation instead.
+        """
+        now = self.env.now
+        t = self._t_next
+        if t > now:
+            return
+        dt = self._dt
+        steps = 0
+        while t <= now:  # the same float sums a SimPy timeout loop would make
+            steps += 1
+            t += dt
+        self._t_next = t
+        moving = self.alive & self.nav_ok
+        fleet = self.sc.fleet
+        if fleet.model == "single_integrator":
+            # Plans join points of the convex region: no clamping needed.
+            moved = advance_single_integrator(
+                self._pos, self.plans, moving, fleet.max_speed, dt, steps
+            )
+        else:
+            moved = False
+            for _ in range(steps):
+                if not step_unicycle(
+                    self._pos, self._heading, self.plans, moving, fleet.max_speed,
+                    fleet.max_turn_rate, fleet.lookahead, dt,
+                ):  # fmt: skip
+                    break
+                moved = True
+                self._clamp(self._pos)  # the unicycle body may cut a corner outside Q
+        if moved:
+            self.version += 1  # invalidates the shared tessellation
 
     # ----------------------------------------------------------------- knowledge
     def measure(self, i: int) -> tuple[np.ndarray, np.ndarray]:
@@ -175,6 +232,7 @@ class World:
 
     def tessellation(self) -> Tessellation:
         """Cells, centroids and costs of the true positions of live vehicles (cached)."""
+        self.sync()
         if self._tess is None or self._tess[0] != self.version:
             active = np.flatnonzero(self.alive)
             self._tess = (self.version, tessellate(self.pos, self.region, self.density, active))
@@ -219,6 +277,7 @@ class World:
         (no vehicle moved, same waypoint, same live set) the result is the same as last
         time, so the previous plan is reused: a settled fleet costs almost nothing.
         """
+        self.sync()  # the key below holds the fleet's version
         exact = self.sc.sensing.knowledge == "oracle" and self.sc.sensing.noise_sigma == 0
         key = (self.version, self.alive.tobytes(), None if self.waypoint[i] is None
                else self.waypoint[i].tobytes())  # fmt: skip
@@ -328,27 +387,10 @@ class World:
         for fn in self.listeners:
             fn(i, kind)
 
-    # ------------------------------------------------------------------- motion
-    def move(self, dt: float) -> None:
-        """Advance the whole fleet by one motion step (vectorized; module vehicles)."""
-        moving = self.alive & self.nav_ok
-        fleet = self.sc.fleet
-        if fleet.model == "single_integrator":
-            # Plans join points of the convex region: no clamping needed.
-            moved = step_single_integrator(self.pos, self.plans, moving, fleet.max_speed, dt)
-        else:
-            moved = step_unicycle(
-                self.pos, self.heading, self.plans, moving, fleet.max_speed,
-                fleet.max_turn_rate, fleet.lookahead, dt,
-            )  # fmt: skip
-            if moved:
-                self._clamp(self.pos)  # the unicycle body may cut a corner outside Q
-        if moved:
-            self.version += 1  # invalidates the shared tessellation
-
     # ------------------------------------------------------------------- faults
     def apply_fault(self, i: int, kind: str, start: bool) -> None:
         """Inject (start=True) or clear a fault of vehicle i (seed VI.A, DESIGN 3.6)."""
+        self.sync()  # steps due so far ran with the old fault state
         if kind == "total":
             self.alive[i] = not start
         else:

@@ -1,0 +1,95 @@
+"""On-demand motion: the same fixed-step trajectory, whoever looks and whenever."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from desim import simulate
+from desim.engine import build_world, no_help_final_cost
+from desim.rng import run_seed_sequence
+from desim.vehicles import Plans, advance_single_integrator, step_single_integrator
+from scenarios import load
+
+
+def _plans(rng: np.random.Generator, n: int) -> tuple[np.ndarray, Plans]:
+    pos = rng.uniform(0, 1, (n, 2))
+    plans = Plans(n)
+    for i in range(n):
+        k = int(rng.integers(1, 6))  # polylines of 1-5 segments, some very short
+        pts = np.vstack([pos[i], pos[i] + np.cumsum(rng.normal(0, 0.02, (k, 2)), axis=0)])
+        plans.set(i, pts)
+    return pos, plans
+
+
+@pytest.mark.parametrize("n", [1, 3, 12, 13, 40])  # scalar path up to 12, arrays above
+def test_advance_equals_repeated_single_steps_bit_for_bit(n: int) -> None:
+    rng = np.random.default_rng(n)
+    for _ in range(20):
+        pos_a, plans_a = _plans(rng, n)
+        pos_b, plans_b = pos_a.copy(), Plans(n)
+        for i in range(n):
+            plans_b.set(i, plans_a.paths[i])
+        moving = rng.random(n) < 0.8
+        steps = int(rng.integers(1, 40))
+        advance_single_integrator(pos_a, plans_a, moving, 0.1, 0.01, steps)
+        for _ in range(steps):
+            step_single_integrator(pos_b, plans_b, moving, 0.1, 0.01)
+        assert np.array_equal(pos_a, pos_b)
+        assert np.array_equal(plans_a.index, plans_b.index)
+        assert np.array_equal(plans_a.active, plans_b.active)
+
+
+def test_vehicles_that_may_not_move_do_not() -> None:
+    pos, plans = _plans(np.random.default_rng(0), 3)
+    before = pos.copy()
+    assert not advance_single_integrator(pos, plans, np.zeros(3, bool), 0.1, 0.01, 10)
+    assert np.array_equal(pos, before)
+
+
+def _observer(env, world, period: float, offset: float):
+    yield env.timeout(offset)
+    while True:
+        world.pos  # noqa: B018 - a read is the point: it steps the fleet
+        yield env.timeout(period)
+
+
+@pytest.mark.parametrize(
+    "name, overrides",
+    [
+        ("paper-fig5", ["sensing.noise_sigma=0.001", "timing.duration=15"]),
+        ("random", ["fleet.count=5", "fleet.model=unicycle", "timing.duration=8"]),
+    ],
+)
+def test_observing_the_world_does_not_move_it(name: str, overrides: list[str]) -> None:
+    """An extra reader of the positions (every 7 ms, off the motion grid) leaves the run
+    bit-identical: motion is stepped on demand, so looks must not change the physics."""
+    sc = load(name, overrides)
+    a = build_world(sc, run_seed_sequence(4))
+    b = build_world(sc, run_seed_sequence(4))
+    b.env.process(_observer(b.env, b, 0.007, 0.0033))
+    a.env.run(until=sc.timing.duration)
+    b.env.run(until=sc.timing.duration)
+    assert np.array_equal(a.pos, b.pos)
+    assert a.rec.events == b.rec.events
+
+
+def test_positions_at_a_time_include_every_step_due_by_then() -> None:
+    sc = load("paper-fig1", ["timing.duration=2"])
+    world = build_world(sc, run_seed_sequence(1), help_enabled=False)
+    world.env.run(until=1.0)
+    p1 = world.pos.copy()
+    assert world._t_next > 1.0 >= world._t_next - sc.timing.motion_step
+    world.env.run(until=1.5)
+    moved = np.hypot(*(world.pos - p1).T)
+    # Nobody outruns v_max over the 0.5 s, and the fleet did move.
+    assert moved.max() <= sc.fleet.max_speed * 0.5 + 1e-12 and moved.max() > 0
+
+
+def test_light_baseline_equals_the_full_no_help_run() -> None:
+    sc = load("paper-fig5", ["sensing.noise_sigma=0.001", "timing.duration=20"])
+    seq = run_seed_sequence(9)
+    full = simulate(sc, seed_sequence=seq, baseline=False, help_enabled=False)
+    assert no_help_final_cost(sc, run_seed_sequence(9)) == full.run["final_cost"]
+    with_help = simulate(sc, seed_sequence=run_seed_sequence(9))
+    assert with_help.run["no_help_final_cost"] == full.run["final_cost"]
