@@ -42,8 +42,9 @@ def sensing_process(env: simpy.Environment, world: World, i: int, phase: float) 
         yield env.timeout(phase)
     while True:
         if world.alive[i]:
-            path = world.sense(i)
-            if tick % every == 0:
+            sample = tick % every == 0
+            path = world.sense(i, full=sample)  # S_i only where the detector reads it
+            if sample:
                 world.detector_sample(i, path, path.points[0])
             tick += 1
         yield env.timeout(timing.sensing_period)

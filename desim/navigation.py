@@ -102,6 +102,9 @@ class FlowPath:
         Accepted integration steps (0 for a pure straight-line jump).
     goal : ndarray, shape (2,), optional
         The goal the flow was run towards (after projection onto the region).
+    partial : bool
+        The integration stopped at a ``horizon`` (see :func:`flow_core`): ``points`` is
+        the start of the flow path, exactly, and nothing is known past ``end``.
     """
 
     points: np.ndarray
@@ -111,6 +114,7 @@ class FlowPath:
     stalled: bool
     steps: int = 0
     goal: np.ndarray | None = None
+    partial: bool = False
 
     @property
     def length_to_goal(self) -> float:
@@ -119,7 +123,10 @@ class FlowPath:
         Equal to ``length`` when the flow converged.  Use it as the detector distance
         when traps matter: a vehicle sitting in a trap has S_i = ``length`` ≈ 0, below
         any distance threshold, so with ``length`` alone it is never declared faulty.
+        A partial path has no S_i: asking raises ``ValueError``.
         """
+        if self.partial:
+            raise ValueError("a partial flow path (stopped at its horizon) has no S_i")
         if self.goal is None:
             return self.length
         return self.length + math.hypot(
@@ -544,13 +551,19 @@ def flow_path(start, goal, centres, radii, config: NavigationConfig, region=None
     return flow_core(sx, sy, gx, gy, c, rho, config, poly)
 
 
-def flow_core(sx, sy, gx, gy, c, rho, config, poly, tuples=None) -> FlowPath:
+def flow_core(sx, sy, gx, gy, c, rho, config, poly, tuples=None, horizon=math.inf) -> FlowPath:
     """:func:`flow_path` on inputs already validated (the engine's per-tick entry).
 
-    ``c (o, 2)``, ``rho (o,)`` are float arrays, ``poly`` is ``region_edges(Q)`` or None;
-    ``tuples``, when given, is ``obstacle_tuples(c, rho, config.d)`` prebuilt by the
-    caller (o <= 8 only), sparing the array round trip.  No checks: garbage in, garbage
-    out; everything outside the engine calls :func:`flow_path`.
+    ``c (o, 2)``, ``rho (o,)`` are float arrays, ``poly`` is ``_region_edges(Q)`` or
+    None; ``tuples``, when given, is ``_tuples(c, rho, config.d)`` prebuilt by the caller
+    (o <= 8 only), sparing the array round trip.  No checks: garbage in, garbage out;
+    everything outside the engine calls :func:`flow_path`.
+
+    ``horizon``: stop, with ``partial=True``, at the first vertex at least this far
+    (Euclidean) from the start.  The vertices up to there are exactly those of the full
+    path (the same steps in the same order), so a vehicle that replans before it can
+    travel ``horizon`` follows the very same trajectory (the engine's ticks between
+    detector samples, which do not need S_i).
     """
     k, d, h_max = config.k, config.d, config.step
     if len(rho) > _SMALL:
@@ -563,6 +576,7 @@ def flow_core(sx, sy, gx, gy, c, rho, config, poly, tuples=None) -> FlowPath:
 
     pts = [(sx, sy)]
     length = 0.0
+    hz2 = horizon * horizon
 
     def move(x, y):
         nonlocal length
@@ -578,6 +592,13 @@ def flow_core(sx, sy, gx, gy, c, rho, config, poly, tuples=None) -> FlowPath:
         goal_arr = np.array([gx, gy])
         goal_arr.flags.writeable = False
         return FlowPath(arr, length, end, conv, bool(stalled and not conv), steps, goal_arr)
+
+    def cut(steps):
+        arr = np.array(pts)
+        arr.flags.writeable = False
+        end = arr[-1].copy()
+        end.flags.writeable = False
+        return FlowPath(arr, length, end, False, False, steps, None, partial=True)
 
     if poly is not None:
         gx, gy = _project(poly, gx, gy)
@@ -633,6 +654,8 @@ def flow_core(sx, sy, gx, gy, c, rho, config, poly, tuples=None) -> FlowPath:
             if t * dg > h_min:
                 qx, qy = qx + t * (gx - qx), qy + t * (gy - qy)
                 move(qx, qy)
+                if (qx - sx) ** 2 + (qy - sy) ** 2 >= hz2:
+                    return cut(steps)
                 obs = local.at(qx, qy)
                 fx, fy, crit, in_zone, _, lvl = _field(qx, qy, gx, gy, obs, kinv, d, d2, lam)
                 continue
@@ -667,6 +690,8 @@ def flow_core(sx, sy, gx, gy, c, rho, config, poly, tuples=None) -> FlowPath:
                 qx, qy, obs = bx, by, obs_b
                 fx, fy, crit, in_zone, lvl = fbx, fby, critb, zone_b, lvl_b
                 steps += 1
+                if (qx - sx) ** 2 + (qy - sy) ** 2 >= hz2:
+                    return cut(steps)
                 if h < h_max:
                     h = min(h_max, 2.0 * h)
                 continue

@@ -29,6 +29,7 @@ __all__ = [
     "REST",
     "Plans",
     "advance_single_integrator",
+    "clamp_list",
     "clamp_to_region",
     "step_single_integrator",
     "step_unicycle",
@@ -241,3 +242,25 @@ def clamp_to_region(pos: np.ndarray, normals: np.ndarray, offsets: np.ndarray) -
             excess = normals[c] @ pos[r] - offsets[c]
             if excess > 0:
                 pos[r] -= excess * normals[c]
+
+
+def clamp_list(P: list, halfplanes: list) -> None:
+    """:func:`clamp_to_region` on a list of ``[x, y]`` (in place), same passes.
+
+    ``halfplanes`` lists ``(nx, ny, offset)`` per edge.  For a few points plain Python
+    beats numpy's per-call overhead (a sensing tick clamps its noisy measurement).
+    """
+    for _ in range(4):
+        bad = [
+            (r, nx, ny, off)
+            for r, (x, y) in enumerate(P)
+            for nx, ny, off in halfplanes
+            if nx * x + ny * y - off > 0
+        ]
+        if not bad:
+            return
+        for r, nx, ny, off in bad:
+            x, y = P[r]
+            excess = nx * x + ny * y - off
+            if excess > 0:
+                P[r] = [x - excess * nx, y - excess * ny]

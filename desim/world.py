@@ -17,11 +17,17 @@ import simpy
 from desim.config import Scenario
 from desim.detector import DetectorSample, SignTestDetector
 from desim.geometry import Tessellation, tessellate, voronoi_cell
-from desim.navigation import FlowPath, _region_edges, flow_core, flow_path, project_goal
+from desim.navigation import FlowPath, _region_edges, flow_core, project_goal
 from desim.recording import Recorder
 from desim.rng import Streams
 from desim.sensing import SMALL_FLEET, SmallSensing
-from desim.vehicles import Plans, advance_single_integrator, clamp_to_region, step_unicycle
+from desim.vehicles import (
+    Plans,
+    advance_single_integrator,
+    clamp_list,
+    clamp_to_region,
+    step_unicycle,
+)
 
 __all__ = ["GOAL_EVENT_DISTANCE", "World", "initial_positions"]
 
@@ -143,6 +149,27 @@ class World:
             if n <= SMALL_FLEET else None
         )  # fmt: skip
         self._edges = _region_edges(self.region)
+        self._halfplanes = list(
+            zip(self.normals[:, 0].tolist(), self.normals[:, 1].tolist(),
+                self.offsets.tolist(), strict=True)
+        )  # fmt: skip
+        self._exact = scenario.sensing.knowledge == "oracle" and scenario.sensing.noise_sigma == 0
+        self.horizon = self._plan_horizon(scenario)
+
+    @staticmethod
+    def _plan_horizon(sc: Scenario) -> float:
+        """How far (Euclidean, from the start) a plan between detector samples must reach.
+
+        Until its next tick, one sensing period later, a vehicle moves at most
+        ``v_max * period``; a unicycle's controlled point is ``lookahead`` ahead and passes
+        a vertex within ``2 lookahead``.  Twice that, plus the waypoint-reached distance
+        (so "the plan is that short" reads the same on a cut plan) and one flow step.
+        """
+        fleet, nav = sc.fleet, sc.navigation
+        reach = 2.0 * fleet.max_speed * sc.timing.sensing_period
+        if fleet.model != "single_integrator":
+            reach += 4.0 * fleet.lookahead
+        return reach + max(sc.detector.threshold, nav.goal_tolerance) + nav.step
 
     # ------------------------------------------------------------------- motion
     @property
@@ -230,6 +257,21 @@ class World:
     def _clamp(self, P: np.ndarray) -> None:
         clamp_to_region(P, self.normals, self.offsets)
 
+    def _measure_lists(self, i: int) -> tuple[list, list, bool]:
+        """:meth:`measure` as Python lists (small fleets), and whether P is the truth."""
+        sensing = self.sc.sensing
+        if sensing.knowledge != "oracle":
+            P_arr, known_arr = self.measure(i)
+            return P_arr.tolist(), known_arr.tolist(), False
+        known = self.alive.tolist()
+        known[i] = True
+        if sensing.noise_sigma > 0:
+            z = self.streams.get("vehicle", i).standard_normal(self._pos.shape)
+            P = (self.pos + sensing.noise_sigma * z).tolist()
+            clamp_list(P, self._halfplanes)
+            return P, known, False
+        return self.pos.tolist(), known, True
+
     def tessellation(self) -> Tessellation:
         """Cells, centroids and costs of the true positions of live vehicles (cached)."""
         self.sync()
@@ -270,27 +312,34 @@ class World:
         return centres, radii
 
     # ------------------------------------------------------------------ sensing
-    def sense(self, i: int) -> FlowPath:
+    def sense(self, i: int, full: bool = True) -> FlowPath:
         """Sensing tick of vehicle i: measure, compute goal p*_i, replan (seed II.C-D).
+
+        ``full=False`` (a tick without a detector sample) plans only up to
+        :attr:`horizon`: the vehicle replans next tick before it can get that far, so it
+        moves exactly as on the full plan, and S_i is not needed.
 
         With exact knowledge (oracle, no noise) and a world unchanged since i's last tick
         (no vehicle moved, same waypoint, same live set) the result is the same as last
         time, so the previous plan is reused: a settled fleet costs almost nothing.
         """
         self.sync()  # the key below holds the fleet's version
-        exact = self.sc.sensing.knowledge == "oracle" and self.sc.sensing.noise_sigma == 0
+        hz = math.inf if full else self.horizon
+        if not self._exact:
+            return self._sense(i, hz)
         key = (self.version, self.alive.tobytes(), None if self.waypoint[i] is None
                else self.waypoint[i].tobytes())  # fmt: skip
-        if exact and self._plan_key[i] == key and self._last_path[i] is not None:
-            return self._last_path[i]
-        path = self._sense(i)
+        last = self._last_path[i]
+        if self._plan_key[i] == key and last is not None and not (full and last.partial):
+            return last
+        path = self._sense(i, hz)
         self._plan_key[i] = key
         self._last_path[i] = path
         return path
 
-    def _sense(self, i: int) -> FlowPath:
+    def _sense(self, i: int, horizon: float = math.inf) -> FlowPath:
         if self._small is not None:
-            return self._sense_small(i)
+            return self._sense_small(i, horizon)
         P, known = self.measure(i)
         centroid = self.centroid_of(i, P, known)
         r = self.sc.fleet.radius
@@ -302,9 +351,12 @@ class World:
         target = goal if wp is None else wp
         self.target[i] = target
         centres, radii = self.obstacles_for(i, P, known)
-        path = flow_path(P[i], target, centres, radii, self.sc.navigation, self.region)
-        self.stalled[i] = path.stalled
-        self.path_length[i] = path.length
+        c, rho = np.asarray(centres, float).reshape(-1, 2), np.asarray(radii, float)
+        path = flow_core(*P[i].tolist(), *target.tolist(), c, rho, self.sc.navigation,
+                         self._edges, horizon=horizon)  # fmt: skip
+        if not path.partial:
+            self.stalled[i] = path.stalled
+            self.path_length[i] = path.length
         self.plans.set(i, path.points)
         if wp is not None and not self.waypoint_reported[i]:
             # The seed's proposed MovingToWaypoint exit: "near its goal" = within the
@@ -318,16 +370,14 @@ class World:
             self.rec.event(self.env.now, i, "goal_changed", detail=f"{goal[0]:.4f},{goal[1]:.4f}")
         return path
 
-    def _sense_small(self, i: int) -> FlowPath:
+    def _sense_small(self, i: int, horizon: float = math.inf) -> FlowPath:
         """:meth:`_sense` on Python floats (same steps, same order, same streams)."""
-        P_arr, known_arr = self.measure(i)
-        if P_arr is self.pos and self.alive[i] and np.array_equal(known_arr, self.alive):
+        P, known, truth = self._measure_lists(i)
+        if truth and self.alive[i]:
             cx, cy = self.tessellation().centroid[i].tolist()  # shared by the fleet
             if not (math.isfinite(cx) and math.isfinite(cy)):
-                cx, cy = self.pos[i].tolist()
-            P, known = P_arr.tolist(), known_arr.tolist()
+                cx, cy = P[i]
         else:
-            P, known = P_arr.tolist(), known_arr.tolist()
             cx, cy = self._small.centroid(P, i, known)
         if len(self.obst_r):
             cx, cy = project_goal(
@@ -346,9 +396,12 @@ class World:
             rs = np.array(rs, dtype=float)
         else:
             c = None
-        path = flow_core(P[i][0], P[i][1], tx, ty, c, rs, self.sc.navigation, self._edges, tuples)
-        self.stalled[i] = path.stalled
-        self.path_length[i] = path.length
+        path = flow_core(
+            P[i][0], P[i][1], tx, ty, c, rs, self.sc.navigation, self._edges, tuples, horizon
+        )
+        if not path.partial:
+            self.stalled[i] = path.stalled
+            self.path_length[i] = path.length
         self.plans.set(i, path.points)
         if wp is not None and not self.waypoint_reported[i]:
             if path.length <= max(self.sc.detector.threshold, self.sc.navigation.goal_tolerance):

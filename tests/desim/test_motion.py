@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -93,3 +95,43 @@ def test_light_baseline_equals_the_full_no_help_run() -> None:
     assert no_help_final_cost(sc, run_seed_sequence(9)) == full.run["final_cost"]
     with_help = simulate(sc, seed_sequence=run_seed_sequence(9))
     assert with_help.run["no_help_final_cost"] == full.run["final_cost"]
+
+
+@pytest.mark.parametrize(
+    "name, overrides",
+    [
+        ("fig5-corridor", ["sensing.noise_sigma=0.001", "timing.duration=30"]),
+        ("paper-fig1", ["timing.duration=20"]),
+        ("random", ["fleet.count=5", "fleet.model=unicycle", "timing.duration=10",
+                    "obstacles=[{center=[0.5, 0.5], radius=0.08}]"]),
+        ("random", ["fleet.count=30", "timing.duration=4", "sensing.noise_sigma=0.001"]),
+    ],
+)  # fmt: skip
+def test_plans_cut_at_the_horizon_move_the_fleet_exactly_as_full_plans(name, overrides) -> None:
+    """Between detector samples a plan stops at the world's horizon; the vehicles must
+    not notice: same positions, same events (detections, help), bit for bit."""
+    sc = load(name, overrides)
+    cut = build_world(sc, run_seed_sequence(2))
+    full = build_world(sc, run_seed_sequence(2))
+    full.horizon = math.inf
+    cut.env.run(until=sc.timing.duration)
+    full.env.run(until=sc.timing.duration)
+    assert np.array_equal(cut.pos, full.pos)
+    assert cut.rec.events == full.rec.events
+    assert cut.rec.detector == full.rec.detector
+
+
+def test_a_cut_plan_has_no_s_i() -> None:
+    from desim.navigation import NavigationConfig, flow_core
+
+    p = flow_core(0.0, 0.0, 1.0, 0.0, np.array([[0.5, 0.01]]), np.array([0.05]),
+                  NavigationConfig(), None, horizon=0.1)  # fmt: skip
+    assert p.partial and p.points[0].tolist() == [0.0, 0.0]
+    assert np.hypot(*p.end) >= 0.1
+    with pytest.raises(ValueError, match="partial"):
+        _ = p.length_to_goal
+    whole = flow_core(0.0, 0.0, 1.0, 0.0, np.array([[0.5, 0.01]]), np.array([0.05]),
+                      NavigationConfig(), None)  # fmt: skip
+    assert not whole.partial and whole.converged
+    k = len(p.points)
+    assert np.array_equal(whole.points[:k], p.points)
