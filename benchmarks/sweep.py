@@ -8,7 +8,9 @@ with 1 and with 2 local worker processes into fresh directories, and measures in
 same process, as the baseline, the engine alone: ``simulate`` called in a plain loop on
 the first runs of the same plan.  It prints
 
-* per-run engine time (median) and the runner's overhead over it with 1 worker;
+* per-run engine time (median of a plain ``simulate`` loop, the in-process baseline)
+  and the runner's overhead with 1 worker: its wall time against the sum of the
+  ``wall_s`` the workers measured around ``simulate`` for the very same runs;
 * wall time and runs/s with 1 and 2 workers, and the 2-worker parallel efficiency
   ``T1 / (2 T2)`` (target >= 85 %);
 * CPU seconds (driver + reaped workers) of each sweep: the work the runner adds with a
@@ -32,6 +34,8 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
+
+import pandas as pd
 
 from desim import simulate
 from desim.rng import run_seed_sequence
@@ -74,8 +78,9 @@ def _cpu() -> float:
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
-def timed_sweep(spec_table: dict, workers: int, root: Path) -> tuple[float, float, int, int]:
-    """Wall and CPU seconds, dataset bytes and error runs of one fresh sweep."""
+def timed_sweep(spec_table: dict, workers: int, root: Path) -> tuple[float, float, int, int, float]:
+    """Wall and CPU seconds, dataset bytes, error runs and summed engine seconds
+    (``runs.wall_s``) of one fresh sweep."""
     out = root / f"w{workers}"
     shutil.rmtree(out, ignore_errors=True)
     c0, t0 = _cpu(), time.perf_counter()
@@ -83,7 +88,8 @@ def timed_sweep(spec_table: dict, workers: int, root: Path) -> tuple[float, floa
     wall, cpu = time.perf_counter() - t0, _cpu() - c0
     if report.complete != report.planned:
         raise SystemExit(f"sweep incomplete: {report}")
-    return wall, cpu, dataset_bytes(out), report.error
+    engine_s = float(pd.read_parquet(out / "runs", columns=["wall_s"])["wall_s"].sum())
+    return wall, cpu, dataset_bytes(out), report.error, engine_s
 
 
 def main() -> None:
@@ -122,12 +128,14 @@ def main() -> None:
     walls: dict[int, list[float]] = {1: [], 2: []}
     cpus: dict[int, list[float]] = {1: [], 2: []}
     sizes: list[int] = []
+    engine: dict[int, list[float]] = {1: [], 2: []}
     errors = 0
     with tempfile.TemporaryDirectory(prefix="desim-bench-") as tmp:
         for rep in range(args.repeat):
             for workers in (1, 2) if rep % 2 == 0 else (2, 1):  # alternate against drift
-                wall, cpu, size, err = timed_sweep(table, workers, Path(tmp))
+                wall, cpu, size, err, eng = timed_sweep(table, workers, Path(tmp))
                 walls[workers].append(wall)
+                engine[workers].append(eng)
                 cpus[workers].append(cpu)
                 sizes.append(size)
                 errors += err
@@ -135,10 +143,12 @@ def main() -> None:
     c1, c2 = statistics.median(cpus[1]), statistics.median(cpus[2])
     bytes_per_run = statistics.median(sizes) / args.runs
     eff = t1 / (2 * t2)
-    overhead = t1 / (args.runs * mean_run) - 1
+    e1 = statistics.median(engine[1])
+    overhead = t1 / e1 - 1
     print(
-        f"1 worker : {t1:8.1f} s  {args.runs / t1:6.2f} runs/s  "
-        f"overhead vs engine loop {overhead:+.1%} (includes process start-up)"
+        f"1 worker : {t1:8.1f} s  {args.runs / t1:6.2f} runs/s  engine {e1 / args.runs:.3f} "
+        f"s/run inside the worker, runner overhead {overhead:+.1%} (start-up included; "
+        f"target < 5%)"
     )
     print(
         f"2 workers: {t2:8.1f} s  {args.runs / t2:6.2f} runs/s  speed-up {t1 / t2:.2f}x  "

@@ -56,9 +56,14 @@ class Plans:
         # A plan shorter than `rest` is "at the goal": holding still keeps positions (and
         # so the shared tessellation and every plan) unchanged once the fleet has settled,
         # instead of creeping through Lloyd's asymptotic tail forever.
-        if len(path) < 2 or (len(path) == 2 and abs(path[1] - path[0]).max() < self.rest):
+        if len(path) < 2:
             self.active[i] = False
             return
+        if len(path) == 2:
+            (x0, y0), (x1, y1) = path.tolist()
+            if max(abs(x1 - x0), abs(y1 - y0)) < self.rest:
+                self.active[i] = False
+                return
         self.index[i] = 1
         self.target[i] = path[1]
         self.active[i] = True

@@ -266,8 +266,12 @@ class World:
         known = self.alive.tolist()
         known[i] = True
         if sensing.noise_sigma > 0:
-            z = self.streams.get("vehicle", i).standard_normal(self._pos.shape)
-            P = (self.pos + sensing.noise_sigma * z).tolist()
+            z = self.streams.get("vehicle", i).standard_normal(self._pos.shape).tolist()
+            sig = sensing.noise_sigma
+            P = [
+                [x + sig * a, y + sig * b]
+                for (x, y), (a, b) in zip(self.pos.tolist(), z, strict=True)
+            ]
             clamp_list(P, self._halfplanes)
             return P, known, False
         return self.pos.tolist(), known, True

@@ -204,7 +204,9 @@ def _run_one(task: ChunkTask, pr: PlannedRun) -> tuple[dict[str, Any], dict | No
         res = simulate(
             sc, task.root_seed, run_id=pr.run_id, seed_sequence=seq, baseline=task.baseline
         )
-        row, tables = dict(res.run), res.tables()
+        row = dict(res.run)
+        tables = {"events": res.events, "timeseries": res.timeseries,
+                  "detector": res.detector, "messages": res.messages}  # fmt: skip
     except Exception as exc:
         row = {
             "run_id": pr.run_id,
