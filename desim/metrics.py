@@ -6,10 +6,12 @@ stalls at p~* != p*, seed V.B), which the world flags as ``stalled`` in the dete
 event.  A ``fault_detected`` event is *true* if a real blockage of that vehicle was in
 force at some time during the detector window preceding it, otherwise it is a *false
 alarm*.  The latency of an injected fault is the time from its injection to the first
-detection of that vehicle at or after it (while the fault lasts, plus one window);
-a fault is *missed* if there is none, it lasted longer than one window, and the
-vehicle was farther than the detector's threshold from its goal when the fault began
-(a vehicle stopped at its goal is not blocked, by design).
+detection of that vehicle at or after it (while the fault lasts, plus one window), or 0
+if the detector had already declared the vehicle faulty when it began (a fault stacked
+on an earlier one cannot be detected again); a fault is *missed* if there is neither,
+it lasted longer than one window, and the vehicle was farther than the detector's
+threshold from its goal when the fault began (a vehicle stopped at its goal is not
+blocked, by design).
 """
 
 from __future__ import annotations
@@ -85,6 +87,8 @@ def detection_outcomes(
                     default=None)  # fmt: skip
         if first is not None:
             latencies.append(float(first) - start)
+        elif _flagged_at(detector, vehicle, start):
+            latencies.append(0.0)  # already declared faulty (an earlier, stacked fault)
         else:
             latencies.append(math.nan)
             if end - start > window and start + window < duration:
@@ -106,6 +110,14 @@ def detection_outcomes(
         "false_alarms": false_alarms,
         "missed_detections": missed,
     }
+
+
+def _flagged_at(detector: pd.DataFrame | None, vehicle: int, t: float) -> bool:
+    """Whether the vehicle's detector had declared it faulty at time t (its last sample)."""
+    if detector is None or not len(detector):
+        return False
+    d = detector[(detector["vehicle"] == vehicle) & (detector["t"] <= t)]
+    return bool(len(d) and d["faulty"].iloc[-1])
 
 
 def _far_from_goal(detector: pd.DataFrame | None, vehicle: int, t: float, threshold: float) -> bool:

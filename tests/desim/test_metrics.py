@@ -109,3 +109,30 @@ def test_no_episode_gives_zeros_and_nans() -> None:
     assert out["episodes_started"] == 0 and out["helpers_elected"] == 0
     assert math.isnan(out["time_to_resolution_mean"])
     assert math.isnan(out["messages_per_episode"])
+
+
+def test_a_fault_stacked_on_a_detected_one_is_known_at_once_not_missed() -> None:
+    """Seen in the 10,000-run swarm: most "missed" faults were injected on a vehicle its
+    detector had already declared faulty, which cannot be detected a second time."""
+
+    def build(rec: Recorder) -> None:
+        rec.event(0.0, 0, "fault_injected", detail="navigation")
+        rec.event(4.0, 0, "fault_detected", detail="p=0.001,distance=0.3,stalled=False")
+        rec.event(10.0, 0, "fault_injected", detail="stuck")  # stacked, never cleared
+
+    def samples(rec: Recorder, faulty_after: float) -> pd.DataFrame:
+        for k in range(60):
+            t = 0.2 * k
+            rec.detector_sample(t, 0, 0.3, 3, 0.5, t >= faulty_after)
+        return rec.frames()["detector"]
+
+    events = _events(build)
+    flagged = samples(Recorder(run_id=0), faulty_after=4.0)
+    out = detection_outcomes(events, WINDOW, 60.0, detector=flagged)
+    assert out["detection_latencies"] == [4.0, 0.0]
+    assert out["missed_detections"] == 0
+    # Had the detector been reset (say by a waypoint) in between, it would be a miss.
+    reset = samples(Recorder(run_id=0), faulty_after=99.0)
+    out = detection_outcomes(events, WINDOW, 60.0, detector=reset)
+    assert out["detection_latencies"][0] == 4.0 and math.isnan(out["detection_latencies"][1])
+    assert out["missed_detections"] == 1
