@@ -137,49 +137,40 @@ def advance_single_integrator(
     for i in idx.tolist():
         x, y = float(pos[i, 0]), float(pos[i, 1])
         tx, ty = float(plans.target[i, 0]), float(plans.target[i, 1])
-        done = False
         for _ in range(steps):
-            left = budget
-            while True:
-                dx, dy = tx - x, ty - y
-                L = math.hypot(dx, dy)
-                if L > left:
-                    x += dx * (left / L)
-                    y += dy * (left / L)
-                    break
-                x, y = tx, ty
-                left -= L
-                if left <= 0.0:  # as _advance_scalar: the vertex is passed next step
-                    break
-                if not plans.advance(i):
-                    done = True
-                    break
-                tx, ty = float(plans.target[i, 0]), float(plans.target[i, 1])
-            if done:
+            x, y, tx, ty, more = _walk(plans, i, x, y, tx, ty, budget)
+            if not more:
                 break
         pos[i, 0] = x
         pos[i, 1] = y
     return True
 
 
-def _advance_scalar(pos: np.ndarray, plans: Plans, i: int, left: float) -> None:
-    """Move vehicle i by distance ``left`` along its plan, across vertices."""
-    x, y = float(pos[i, 0]), float(pos[i, 1])
-    tx, ty = float(plans.target[i, 0]), float(plans.target[i, 1])
+def _walk(plans: Plans, i: int, x: float, y: float, tx: float, ty: float, left: float):
+    """Move (x, y) by distance ``left`` along vehicle i's plan, heading for (tx, ty).
+
+    Returns the new point and target and whether the plan goes on (False: exhausted).
+    A vertex reached with no distance left is passed on the next call.
+    """
     while True:
         dx, dy = tx - x, ty - y
         L = math.hypot(dx, dy)
         if L > left:
-            x += dx * (left / L)
-            y += dy * (left / L)
-            break
+            return x + dx * (left / L), y + dy * (left / L), tx, ty, True
         x, y = tx, ty
         left -= L
-        if left <= 0.0 or not plans.advance(i):
-            break
+        if left <= 0.0:
+            return x, y, tx, ty, True
+        if not plans.advance(i):
+            return x, y, tx, ty, False
         tx, ty = float(plans.target[i, 0]), float(plans.target[i, 1])
-    pos[i, 0] = x
-    pos[i, 1] = y
+
+
+def _advance_scalar(pos: np.ndarray, plans: Plans, i: int, left: float) -> None:
+    """Move vehicle i by distance ``left`` along its plan, across vertices."""
+    x, y = float(pos[i, 0]), float(pos[i, 1])
+    tx, ty = float(plans.target[i, 0]), float(plans.target[i, 1])
+    pos[i, 0], pos[i, 1], *_ = _walk(plans, i, x, y, tx, ty, left)
 
 
 def step_unicycle(

@@ -358,21 +358,29 @@ class World:
         c, rho = np.asarray(centres, float).reshape(-1, 2), np.asarray(radii, float)
         path = flow_core(*P[i].tolist(), *target.tolist(), c, rho, self.sc.navigation,
                          self._edges, horizon=horizon)  # fmt: skip
-        if not path.partial:
+        self._adopt(i, path, wp is not None, *goal.tolist())
+        return path
+
+    def _adopt(self, i: int, path: FlowPath, to_waypoint: bool, gx: float, gy: float) -> None:
+        """Make ``path`` vehicle i's plan and note what it tells (both sensing paths)."""
+        if not path.partial:  # stalled and S_i are known from full plans only
             self.stalled[i] = path.stalled
             self.path_length[i] = path.length
         self.plans.set(i, path.points)
-        if wp is not None and not self.waypoint_reported[i]:
+        if to_waypoint and not self.waypoint_reported[i]:
             # The seed's proposed MovingToWaypoint exit: "near its goal" = within the
-            # detector's distance threshold (path length, as the detector measures it).
+            # detector's distance threshold (path length, as the detector measures it; a
+            # cut plan is longer than the horizon, itself longer than that threshold).
             if path.length <= max(self.sc.detector.threshold, self.sc.navigation.goal_tolerance):
                 self.waypoint_reported[i] = True
                 self._notify(i, "waypoint_reached")
-        last = self._last_goal_event[i]
-        if not np.all(np.isfinite(last)) or np.hypot(*(goal - last)) > GOAL_EVENT_DISTANCE:
-            self._last_goal_event[i] = goal
-            self.rec.event(self.env.now, i, "goal_changed", detail=f"{goal[0]:.4f},{goal[1]:.4f}")
-        return path
+        lx, ly = self._last_goal_event[i].tolist()
+        if (
+            not (math.isfinite(lx) and math.isfinite(ly))
+            or math.hypot(gx - lx, gy - ly) > GOAL_EVENT_DISTANCE
+        ):
+            self._last_goal_event[i] = (gx, gy)
+            self.rec.event(self.env.now, i, "goal_changed", detail=f"{gx:.4f},{gy:.4f}")
 
     def _sense_small(self, i: int, horizon: float = math.inf) -> FlowPath:
         """:meth:`_sense` on Python floats (same steps, same order, same streams)."""
@@ -403,21 +411,7 @@ class World:
         path = flow_core(
             P[i][0], P[i][1], tx, ty, c, rs, self.sc.navigation, self._edges, tuples, horizon
         )
-        if not path.partial:
-            self.stalled[i] = path.stalled
-            self.path_length[i] = path.length
-        self.plans.set(i, path.points)
-        if wp is not None and not self.waypoint_reported[i]:
-            if path.length <= max(self.sc.detector.threshold, self.sc.navigation.goal_tolerance):
-                self.waypoint_reported[i] = True
-                self._notify(i, "waypoint_reached")
-        lx, ly = self._last_goal_event[i].tolist()
-        if (
-            not (math.isfinite(lx) and math.isfinite(ly))
-            or math.hypot(cx - lx, cy - ly) > GOAL_EVENT_DISTANCE
-        ):
-            self._last_goal_event[i] = (cx, cy)
-            self.rec.event(self.env.now, i, "goal_changed", detail=f"{cx:.4f},{cy:.4f}")
+        self._adopt(i, path, wp is not None, cx, cy)
         return path
 
     def detector_sample(self, i: int, path: FlowPath, P_i: np.ndarray) -> DetectorSample:
