@@ -17,6 +17,7 @@ import simpy
 from desim.config import Scenario
 from desim.detector import DetectorSample, SignTestDetector
 from desim.geometry import Tessellation, tessellate, voronoi_cell
+from desim.navigation import _SMALL as NAV_SMALL
 from desim.navigation import FlowPath, _region_edges, flow_core, project_goal
 from desim.recording import Recorder
 from desim.rng import Streams
@@ -403,7 +404,7 @@ class World:
             tx, ty = wp.tolist()
         self.target[i] = (tx, ty)
         cs, rs, tuples = self._small.obstacles(P, i, known)
-        if len(rs) > 8:  # the planner's numpy pre-filter takes arrays
+        if len(rs) > NAV_SMALL:  # the planner's numpy pre-filter takes arrays
             c, tuples = np.array(cs, dtype=float).reshape(-1, 2), None
             rs = np.array(rs, dtype=float)
         else:
