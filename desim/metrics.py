@@ -9,9 +9,10 @@ alarm*.  The latency of an injected fault is the time from its injection to the 
 detection of that vehicle at or after it (while the fault lasts, plus one window), or 0
 if the detector had already declared the vehicle faulty when it began (a fault stacked
 on an earlier one cannot be detected again); a fault is *missed* if there is neither,
-it lasted longer than one window, and the vehicle was farther than the detector's
-threshold from its goal when the fault began (a vehicle stopped at its goal is not
-blocked, by design).
+it lasted longer than one window, and the vehicle was still farther than the detector's
+threshold from its goal one window after the fault began, the detector's first chance
+(a vehicle stopped at its goal is not blocked, by design; nor is one whose goal came to
+it as the others moved).
 """
 
 from __future__ import annotations
@@ -67,8 +68,8 @@ def detection_outcomes(
     """Latencies, false alarms and misses from a run's events (see module docstring).
 
     ``window`` is the detector's look-back, (N + 1) * period seconds.  ``detector`` (the
-    run's detector samples) tells how far from its goal a vehicle was when a fault began;
-    a fault injected within ``threshold`` of the goal cannot be missed.
+    run's detector samples) tells how far from its goal a vehicle was one window after a
+    fault began, and whether it was already declared faulty when it began.
     """
     rows = list(zip(_col(events, "kind"), _col(events, "t"), _col(events, "vehicle"),
                     _col(events, "detail"), strict=True))  # fmt: skip
@@ -92,7 +93,9 @@ def detection_outcomes(
         else:
             latencies.append(math.nan)
             if end - start > window and start + window < duration:
-                if _far_from_goal(detector, vehicle, start, threshold):
+                # Judged when the window since the fault is full, the detector's first
+                # chance: meanwhile the others may have moved the goal to the vehicle.
+                if _far_from_goal(detector, vehicle, start + window, threshold):
                     missed += 1
     false_alarms = 0
     for t, v, detail in det:

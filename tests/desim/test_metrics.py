@@ -136,3 +136,25 @@ def test_a_fault_stacked_on_a_detected_one_is_known_at_once_not_missed() -> None
     out = detection_outcomes(events, WINDOW, 60.0, detector=reset)
     assert out["detection_latencies"][0] == 4.0 and math.isnan(out["detection_latencies"][1])
     assert out["missed_detections"] == 1
+
+
+def test_a_vehicle_whose_goal_came_to_it_within_the_window_was_not_missed() -> None:
+    """Seen in the swarm: stopped 0.12 from its goal, the others' moves brought the
+    goal within the threshold (0.05) before the window filled: the detector is silent
+    by design, which is no miss; a vehicle still far after one window is one."""
+
+    def build(rec: Recorder) -> None:
+        rec.event(1.0, 0, "fault_injected", detail="navigation")
+
+    def samples(final: float) -> pd.DataFrame:
+        rec = Recorder(run_id=0)
+        for k in range(100):
+            t = 0.2 * k
+            rec.detector_sample(t, 0, max(final, 0.12 - 0.03 * t), 0, 1e-6, False)
+        return rec.frames()["detector"]
+
+    events = _events(build)
+    came = detection_outcomes(events, WINDOW, 60.0, detector=samples(0.046), threshold=0.05)
+    assert came["missed_detections"] == 0
+    far = detection_outcomes(events, WINDOW, 60.0, detector=samples(0.08), threshold=0.05)
+    assert far["missed_detections"] == 1
