@@ -17,18 +17,13 @@ import simpy
 from desim.config import Scenario
 from desim.detector import DetectorSample, SignTestDetector
 from desim.geometry import Tessellation, tessellate, voronoi_cell
+from desim.motion import FleetMotion, plan_horizon
 from desim.navigation import _SMALL as NAV_SMALL
 from desim.navigation import FlowPath, _region_edges, flow_core, project_goal
 from desim.recording import Recorder
 from desim.rng import Streams
 from desim.sensing import SMALL_FLEET, SmallSensing
-from desim.vehicles import (
-    Plans,
-    advance_single_integrator,
-    clamp_list,
-    clamp_to_region,
-    step_unicycle,
-)
+from desim.vehicles import Plans, clamp_list, clamp_to_region
 
 __all__ = ["GOAL_EVENT_DISTANCE", "World", "initial_positions"]
 
@@ -99,15 +94,15 @@ class World:
         self.obst_c = np.array([o.center for o in scenario.obstacles], float).reshape(-1, 2)
         self.obst_r = np.array([o.radius for o in scenario.obstacles], float)
         init = streams.get("initial")
-        self._pos = initial_positions(scenario, init)
+        pos = initial_positions(scenario, init)
         headings = init.uniform(-np.pi, np.pi, size=n)  # drawn always: stable streams
-        self._heading = (
+        heading = (
             np.asarray(scenario.fleet.headings, float)
             if scenario.fleet.headings is not None
             else headings
         )
-        self.goal = self._pos.copy()  # coverage goal p*_i (centroid, projected)
-        self.target = self._pos.copy()  # what the planner heads for (goal or waypoint)
+        self.goal = pos.copy()  # coverage goal p*_i (centroid, projected)
+        self.target = pos.copy()  # what the planner heads for (goal or waypoint)
         self.alive = np.ones(n, dtype=bool)  # False during a total failure
         self.nav_ok = np.ones(n, dtype=bool)  # False during a navigation/stuck fault
         self.fault_kind: list[str | None] = [None] * n
@@ -117,10 +112,8 @@ class World:
         self.plans = Plans(n, rest=scenario.navigation.goal_tolerance)
         self._plan_key: list[tuple | None] = [None] * n
         self._last_path: list[FlowPath | None] = [None] * n
-        self.version = 0  # bumped whenever the fleet moved; keys the shared tessellation
-        # Motion is integrated lazily (see `sync`): the next fixed step is due at _t_next.
-        self._dt = scenario.timing.motion_step
-        self._t_next = 0.0 + self._dt
+        # Motion is stepped on demand (desim.motion), whenever the world is looked at.
+        self.motion = FleetMotion(scenario, pos, heading, self.plans, self.normals, self.offsets)
         self._tess: tuple[int, Tessellation] | None = None
         self._last_goal_event = np.full((n, 2), np.nan)
         rec = scenario.recording
@@ -131,7 +124,7 @@ class World:
         self.detector_samples: list[DetectorSample | None] = [None] * n
         self.protocol_state: list[str] = ["-"] * n
         # Beacon knowledge: last heard position and time of each peer, per vehicle.
-        self.heard_pos = np.repeat(self._pos[None, :, :], n, axis=0) if n <= 2000 else None
+        self.heard_pos = np.repeat(pos[None, :, :], n, axis=0) if n <= 2000 else None
         self.heard_t = np.full((n, n), -np.inf) if n <= 2000 else None
         # Callbacks (vehicle, kind) for local events: "fault_detected",
         # "recovery_detected" (detector) and "waypoint_reached" (planner).  The radio
@@ -155,76 +148,31 @@ class World:
                 self.offsets.tolist(), strict=True)
         )  # fmt: skip
         self._exact = scenario.sensing.knowledge == "oracle" and scenario.sensing.noise_sigma == 0
-        self.horizon = self._plan_horizon(scenario)
-
-    @staticmethod
-    def _plan_horizon(sc: Scenario) -> float:
-        """How far (Euclidean, from the start) a plan between detector samples must reach.
-
-        Until its next tick, one sensing period later, a vehicle moves at most
-        ``v_max * period``; a unicycle's controlled point is ``lookahead`` ahead and passes
-        a vertex within ``2 lookahead``.  Twice that, plus the waypoint-reached distance
-        (so "the plan is that short" reads the same on a cut plan) and one flow step.
-        """
-        fleet, nav = sc.fleet, sc.navigation
-        reach = 2.0 * fleet.max_speed * sc.timing.sensing_period
-        if fleet.model != "single_integrator":
-            reach += 4.0 * fleet.lookahead
-        return reach + max(sc.detector.threshold, nav.goal_tolerance) + nav.step
+        self.horizon = plan_horizon(scenario)
 
     # ------------------------------------------------------------------- motion
     @property
     def pos(self) -> np.ndarray:
         """True positions (n, 2) at ``env.now``: every motion step due by now applied."""
-        if self._t_next <= self.env.now:
+        if self.motion.t_next <= self.env.now:
             self.sync()
-        return self._pos
+        return self.motion.pos
 
     @property
     def heading(self) -> np.ndarray:
         """True headings (n,) at ``env.now`` (unicycle; initial draw otherwise)."""
-        if self._t_next <= self.env.now:
+        if self.motion.t_next <= self.env.now:
             self.sync()
-        return self._heading
+        return self.motion.heading
+
+    @property
+    def version(self) -> int:
+        """Bumped whenever the fleet moved; keys the shared tessellation and plan reuse."""
+        return self.motion.version
 
     def sync(self) -> None:
-        """Apply the fixed motion steps due by now: times t_k = t_(k-1) + dt <= ``env.now``.
-
-        The dynamics are decoupled once the plans are fixed (module vehicles), and plans,
-        faults and the live set change only at events, each of which syncs first.  So
-        stepping on demand gives exactly the fixed-step trajectory of a motion process
-        ticking every dt (a step due at the very time of an event comes first), without
-        its 100 SimPy events a second: one step per observation instead.
-        """
-        now = self.env.now
-        t = self._t_next
-        if t > now:
-            return
-        dt = self._dt
-        steps = 0
-        while t <= now:  # the same float sums a SimPy timeout loop would make
-            steps += 1
-            t += dt
-        self._t_next = t
-        moving = self.alive & self.nav_ok
-        fleet = self.sc.fleet
-        if fleet.model == "single_integrator":
-            # Plans join points of the convex region: no clamping needed.
-            moved = advance_single_integrator(
-                self._pos, self.plans, moving, fleet.max_speed, dt, steps
-            )
-        else:
-            moved = False
-            for _ in range(steps):
-                if not step_unicycle(
-                    self._pos, self._heading, self.plans, moving, fleet.max_speed,
-                    fleet.max_turn_rate, fleet.lookahead, dt,
-                ):  # fmt: skip
-                    break
-                moved = True
-                self._clamp(self._pos)  # the unicycle body may cut a corner outside Q
-        if moved:
-            self.version += 1  # invalidates the shared tessellation
+        """Step the fleet to ``env.now`` (:mod:`desim.motion`); every event calls it first."""
+        self.motion.sync(self.env.now, self.alive & self.nav_ok)
 
     # ----------------------------------------------------------------- knowledge
     def measure(self, i: int) -> tuple[np.ndarray, np.ndarray]:
@@ -267,7 +215,7 @@ class World:
         known = self.alive.tolist()
         known[i] = True
         if sensing.noise_sigma > 0:
-            z = self.streams.get("vehicle", i).standard_normal(self._pos.shape).tolist()
+            z = self.streams.get("vehicle", i).standard_normal(self.motion.pos.shape).tolist()
             sig = sensing.noise_sigma
             P = [
                 [x + sig * a, y + sig * b]

@@ -81,7 +81,7 @@ def test_positions_at_a_time_include_every_step_due_by_then() -> None:
     world = build_world(sc, run_seed_sequence(1), help_enabled=False)
     world.env.run(until=1.0)
     p1 = world.pos.copy()
-    assert world._t_next > 1.0 >= world._t_next - sc.timing.motion_step
+    assert world.motion.t_next > 1.0 >= world.motion.t_next - sc.timing.motion_step
     world.env.run(until=1.5)
     moved = np.hypot(*(world.pos - p1).T)
     # Nobody outruns v_max over the 0.5 s, and the fleet did move.
