@@ -1,17 +1,18 @@
-"""Mass and centroid of a Gaussian mixture over one convex cell, on Python floats.
+"""Mass and centroid of a Gaussian mixture over one convex cell, for a sensing tick.
 
 A sensing tick needs the centroid of the vehicle's own cell (eq. 3) under φ: with a
 Gaussian mixture, :meth:`desim.density.GaussianMixture.cell_moments` vectorises the
 semi-analytic method over edges and cells, which pays off for a tessellation but costs
 ~0.4 ms of numpy overhead for one cell of five edges.  This is the same method, the same
 formulas in the same order (whitening, closed-form first moments, composite
-Gauss-Legendre for the mass edge integrals with the same node tiers and sub-intervals),
-written per edge in plain Python; ``tests/desim/test_gauss_cell.py`` holds it to the
-vectorised kernel at 1e-12.  Only ``∫φ`` and ``∫qφ`` are computed: the centroid needs no
-second moment.  Cells tiny against σ, where the vectorised kernel switches to a fan
-rule, are left to it (:func:`mass_first` returns None).
+Gauss-Legendre for the mass edge integrals with the same node tiers and sub-intervals):
+the per-edge geometry on Python floats, only the long edges' quadrature nodes (hundreds
+for a cell far from a mean) in one numpy call.  ``tests/desim/test_gauss_cell.py`` holds
+it to the vectorised kernel at 1e-12.  Only ``∫φ`` and ``∫qφ`` are computed: the
+centroid needs no second moment.  Cells tiny against σ, where the vectorised kernel
+switches to a fan rule, are left to it (:meth:`GaussCells.mass_first` returns None).
 
-Pure: no SimPy, no numpy in the loop.
+Pure: no SimPy.
 """
 
 from __future__ import annotations
@@ -87,6 +88,55 @@ def _edge_mass(ell: float, t1: float, d: float, rmax: float, split: bool) -> flo
     return sum(0.5 * h * _gl(t1 + h * j, h, d2, split, _FULL) for j in range(nsub))
 
 
+_XF = np.polynomial.legendre.leggauss(_GL_P)[0]
+_WF = np.polynomial.legendre.leggauss(_GL_P)[1]
+
+
+def _edge_masses(edges: list, split: bool) -> list[float]:
+    """:func:`_edge_mass` of every edge; the composite-rule nodes of all edges at once.
+
+    Short edges (one interval, 4 or 6 nodes) stay scalar; the long ones' sub-intervals
+    are gathered so that their ~12 x (sub-intervals) exponentials take one numpy call
+    (a cell far from a mean has hundreds).  Same nodes, same sums per sub-interval.
+    """
+    out = [0.0] * len(edges)
+    long_k: list[int] = []
+    t1s: list[float] = []
+    hs: list[float] = []
+    d2s: list[float] = []
+    nsubs: list[int] = []
+    for k, (ell, t1, _t2, d, _nx, _ny, rr) in enumerate(edges):
+        rmax = math.sqrt(rr)
+        load = ell * (rmax + _GL_C0)
+        if ell <= 1.0 and load <= _TIERS[-1][1]:
+            out[k] = _edge_mass(ell, t1, d, rmax, split)
+            continue
+        nsub = math.ceil(ell * max((rmax + _GL_C0) / _GL_RHO, 1.0))
+        long_k.append(k)
+        t1s.append(t1)
+        hs.append(ell / nsub)
+        d2s.append(d * d)
+        nsubs.append(nsub)
+    if long_k:
+        ns = np.array(nsubs)
+        edge = np.repeat(np.arange(len(ns)), ns)
+        h = np.array(hs)[edge]
+        j = np.arange(len(edge)) - np.repeat(np.cumsum(ns) - ns, ns)
+        a = np.array(t1s)[edge] + h * j
+        tau = (a + 0.5 * h)[:, None] + (0.5 * h)[:, None] * _XF
+        xx = 0.5 * (tau * tau + np.array(d2s)[edge][:, None])
+        if split:
+            with np.errstate(under="ignore"):
+                vals = -(np.exp(-xx) / xx) @ _WF
+        else:
+            ku = np.where(xx < 1e-8, 1.0 - 0.5 * xx, -np.expm1(-xx) / np.maximum(xx, 1e-300))
+            vals = ku @ _WF
+        sums = np.bincount(edge, weights=0.5 * h * vals, minlength=len(ns)).tolist()
+        for k, v in zip(long_k, sums, strict=True):
+            out[k] = v
+    return out
+
+
 class GaussCells:
     """Per-component constants of one mixture, for :meth:`mass_first` on tuple cells."""
 
@@ -133,11 +183,12 @@ class GaussCells:
                 edges.append((ell, t1, t2, d, nx, ny, max(r2[j], r2[(j + 1) % k])))
             split = not inside and math.sqrt(seg_min) >= 1.0
             m = f0 = f1 = 0.0
-            for ell, t1, t2, d, nx, ny, rr in edges:
+            for _ell, t1, t2, d, nx, ny, _rr in edges:
                 i0 = _INV_SQRT_2PI * math.exp(-0.5 * d * d) * _dphi(t1, t2)
                 f0 -= nx * i0
                 f1 -= ny * i0
-                m += d * _edge_mass(ell, t1, d, math.sqrt(rr), split) / (2.0 * _TWO_PI)
+            for (_ell, _t1, _t2, d, *_), em in zip(edges, _edge_masses(edges, split), strict=True):
+                m += d * em / (2.0 * _TWO_PI)
             if not m >= _TINY:
                 continue  # underflowed: the vectorised kernel reports 0 as well
             # Back from whitened coordinates: ∫ q φ_k = w (μ m + L f).
