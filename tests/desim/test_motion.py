@@ -105,6 +105,10 @@ def test_light_baseline_equals_the_full_no_help_run() -> None:
         ("random", ["fleet.count=5", "fleet.model=unicycle", "timing.duration=10",
                     "obstacles=[{center=[0.5, 0.5], radius=0.08}]"]),
         ("random", ["fleet.count=30", "timing.duration=4", "sensing.noise_sigma=0.001"]),
+        # Dead just before a tick, back just after one: two periods on one old plan.
+        ("random", ["fleet.count=8", "timing.duration=6",
+                    "faults=[{vehicle=0, kind='total', start=0.299, end=1.401},"
+                    " {vehicle=3, kind='total', start=0.51, end=2.0}]"]),
     ],
 )  # fmt: skip
 def test_plans_cut_at_the_horizon_move_the_fleet_exactly_as_full_plans(name, overrides) -> None:
