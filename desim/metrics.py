@@ -69,7 +69,10 @@ def detection_outcomes(
 
     ``window`` is the detector's look-back, (N + 1) * period seconds.  ``detector`` (the
     run's detector samples) tells how far from its goal a vehicle was one window after a
-    fault began, and whether it was already declared faulty when it began.
+    fault began, and whether it was already declared faulty when it began (its last
+    sample: a reset by the protocol shows only at the next sample).  Without it (a run
+    recorded with ``recording.detector = false``) every undetected long fault counts as
+    missed, stacked or not.
     """
     rows = list(zip(_col(events, "kind"), _col(events, "t"), _col(events, "vehicle"),
                     _col(events, "detail"), strict=True))  # fmt: skip
@@ -86,10 +89,10 @@ def detection_outcomes(
     for vehicle, start, end in blocks:
         first = min((t for t, v, _ in det if v == vehicle and start <= t <= end + window),
                     default=None)  # fmt: skip
-        if first is not None:
-            latencies.append(float(first) - start)
-        elif _flagged_at(detector, vehicle, start):
+        if _flagged_at(detector, vehicle, start):
             latencies.append(0.0)  # already declared faulty (an earlier, stacked fault)
+        elif first is not None:
+            latencies.append(float(first) - start)
         else:
             latencies.append(math.nan)
             if end - start > window and start + window < duration:

@@ -5,10 +5,13 @@ engine integrates that with a fixed step ``timing.motion_step`` (module vehicles
 SimPy process ticking every step would cost 100 events a simulated second for nothing
 but arithmetic, because nothing can happen between events: the dynamics are decoupled
 once the plans are fixed, and plans, faults and the live set change only at events.  So
-the world steps the fleet when something looks at it (:meth:`FleetMotion.sync`), which
-gives exactly the trajectory of such a process: steps at the same float times
-``t_k = t_(k-1) + dt``, a step due at the very time of an event coming first
-(``tests/desim/test_motion.py``: extra observers leave a run bit-identical).
+the world steps the fleet when something looks at it (:meth:`FleetMotion.sync`): steps
+at the same float times ``t_k = t_(k-1) + dt`` as such a process, and extra observers
+leave a run bit-identical (``tests/desim/test_motion.py``).  One rule differs from a
+SimPy process, at exact float ties only: a step due at the very time of an event comes
+first (SimPy ran whichever was scheduled first, so a fault at t = 0.05, a sum of 0.01s,
+used to precede the step), and a step due exactly at the run's end is applied (SimPy's
+``run(until)`` stopped before it).
 
 Pure: numpy and the vehicle models, no SimPy.
 """

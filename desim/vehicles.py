@@ -18,6 +18,7 @@ per vehicle; it is what makes 1000-vehicle runs affordable.  Pure numpy, no SimP
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 
@@ -49,10 +50,19 @@ class Plans:
         self.index = np.zeros(n, dtype=np.int64)
         self.target = np.zeros((n, 2))
         self.active = np.zeros(n, dtype=bool)
+        self.partial = np.zeros(n, dtype=bool)
+        #: ``extend(i)`` returns the full plan of which vehicle i's partial plan is the
+        #: start (the world recomputes it); called only if the vehicle would run out.
+        self.extend: Callable[[int], np.ndarray] | None = None
 
-    def set(self, i: int, path: np.ndarray) -> None:
-        """Replace vehicle ``i``'s plan; ``path[0]`` is where it was planned from."""
+    def set(self, i: int, path: np.ndarray, partial: bool = False) -> None:
+        """Replace vehicle ``i``'s plan; ``path[0]`` is where it was planned from.
+
+        ``partial``: ``path`` is only the start of the plan (a flow path cut at a
+        horizon); should the vehicle reach its end, :attr:`extend` gives the rest.
+        """
         self.paths[i] = path
+        self.partial[i] = partial
         # A plan shorter than `rest` is "at the goal": holding still keeps positions (and
         # so the shared tessellation and every plan) unchanged once the fleet has settled,
         # instead of creeping through Lloyd's asymptotic tail forever.
@@ -68,10 +78,25 @@ class Plans:
         self.target[i] = path[1]
         self.active[i] = True
 
+    def _complete(self, i: int) -> np.ndarray:
+        """Swap a partial plan for the full one it starts (same index, same target)."""
+        if self.partial[i] and self.extend is not None:
+            self.partial[i] = False
+            self.paths[i] = self.extend(i)
+        return self.paths[i]
+
+    def at_last_vertex(self, i: int) -> bool:
+        """Whether vehicle ``i`` heads for its plan's final vertex (of the full plan)."""
+        if self.index[i] >= len(self.paths[i]) - 1:
+            self._complete(i)
+        return bool(self.index[i] >= len(self.paths[i]) - 1)
+
     def advance(self, i: int) -> bool:
         """Move vehicle ``i`` to its next vertex; False when the plan is exhausted."""
         k = int(self.index[i]) + 1
         path = self.paths[i]
+        if k >= len(path):
+            path = self._complete(i)
         if k >= len(path):
             self.active[i] = False
             return False
@@ -204,7 +229,7 @@ def step_unicycle(
     for i in idx[near].tolist():
         # The final vertex is tracked to the end (the controlled point converges on it
         # and the body rests within ℓ of the goal); only intermediate ones are passed.
-        if plans.index[i] < len(plans.paths[i]) - 1:
+        if not plans.at_last_vertex(i):
             plans.advance(i)
     err = plans.target[idx] - q
     dist = np.sqrt(np.einsum("ij,ij->i", err, err))

@@ -111,6 +111,8 @@ class World:
         self.path_length = np.zeros(n)
         self.plans = Plans(n, rest=scenario.navigation.goal_tolerance)
         self._plan_key: list[tuple | None] = [None] * n
+        self._flow_args: list[tuple | None] = [None] * n  # inputs of each vehicle's plan
+        self.plans.extend = self._complete_plan
         self._last_path: list[FlowPath | None] = [None] * n
         # Motion is stepped on demand (desim.motion), whenever the world is looked at.
         self.motion = FleetMotion(scenario, pos, heading, self.plans, self.normals, self.offsets)
@@ -305,17 +307,34 @@ class World:
         self.target[i] = target
         centres, radii = self.obstacles_for(i, P, known)
         c, rho = np.asarray(centres, float).reshape(-1, 2), np.asarray(radii, float)
-        path = flow_core(*P[i].tolist(), *target.tolist(), c, rho, self.sc.navigation,
-                         self._edges, horizon=horizon)  # fmt: skip
+        self._flow_args[i] = (*P[i].tolist(), *target.tolist(), c, rho, None)
+        path = flow_core(*self._flow_args[i][:6], self.sc.navigation, self._edges,
+                         horizon=horizon)  # fmt: skip
         self._adopt(i, path, wp is not None, *goal.tolist())
         return path
+
+    def _complete_plan(self, i: int) -> np.ndarray:
+        """The full plan of which vehicle i's cut plan is the start (``Plans.extend``).
+
+        Needed only when the vehicle outruns the horizon (dead at its ticks, alive in
+        between; very noisy measurements): the same flow from the same inputs, so the
+        cut points are its first ones and the vehicle goes on exactly as on a full plan.
+        """
+        sx, sy, tx, ty, c, rho, tuples = self._flow_args[i]
+        full = flow_core(sx, sy, tx, ty, c, rho, self.sc.navigation, self._edges, tuples)
+        last = self._last_path[i]
+        if last is not None and last.partial and last.points[0].tolist() == [sx, sy]:
+            self._last_path[i] = full  # the exact-mode plan cache must not keep the cut
+        self.stalled[i] = full.stalled
+        self.path_length[i] = full.length
+        return full.points
 
     def _adopt(self, i: int, path: FlowPath, to_waypoint: bool, gx: float, gy: float) -> None:
         """Make ``path`` vehicle i's plan and note what it tells (both sensing paths)."""
         if not path.partial:  # stalled and S_i are known from full plans only
             self.stalled[i] = path.stalled
             self.path_length[i] = path.length
-        self.plans.set(i, path.points)
+        self.plans.set(i, path.points, partial=path.partial)
         if to_waypoint and not self.waypoint_reported[i]:
             # The seed's proposed MovingToWaypoint exit: "near its goal" = within the
             # detector's distance threshold (path length, as the detector measures it; a
@@ -357,6 +376,7 @@ class World:
             rs = np.array(rs, dtype=float)
         else:
             c = None
+        self._flow_args[i] = (P[i][0], P[i][1], tx, ty, c, rs, tuples)
         path = flow_core(
             P[i][0], P[i][1], tx, ty, c, rs, self.sc.navigation, self._edges, tuples, horizon
         )

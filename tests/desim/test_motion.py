@@ -10,7 +10,12 @@ import pytest
 from desim import simulate
 from desim.engine import build_world, no_help_final_cost
 from desim.rng import run_seed_sequence
-from desim.vehicles import Plans, advance_single_integrator, step_single_integrator
+from desim.vehicles import (
+    Plans,
+    advance_single_integrator,
+    step_single_integrator,
+    step_unicycle,
+)
 from scenarios import load
 
 
@@ -139,3 +144,59 @@ def test_a_cut_plan_has_no_s_i() -> None:
     assert not whole.partial and whole.converged
     k = len(p.points)
     assert np.array_equal(whole.points[:k], p.points)
+
+
+def test_a_vehicle_that_outruns_its_cut_plan_gets_the_full_one() -> None:
+    """Dead at every tick and alive in between (found in review), a vehicle follows one
+    cut plan for ten periods; when it would run out, the world completes the plan from
+    the same inputs, so it goes on exactly as on the full plan."""
+    base = ["fleet.count=8", "timing.duration=1.3"]
+    checked = 0
+    for seed in range(2, 10):
+        probe = build_world(load("random", base), run_seed_sequence(seed))
+        probe.env.run(until=0.15)
+        cut_now = [i for i in range(8) if probe._last_path[i] is not None
+                   and probe._last_path[i].partial]  # fmt: skip
+        if not cut_now:
+            continue
+        v = cut_now[0]
+        flaps = ", ".join(f"{{vehicle={v}, kind='total', start={k / 10 - 0.005:.3f}, "
+                          f"end={k / 10 + 0.005:.3f}}}" for k in range(2, 12))  # fmt: skip
+        sc = load("random", [*base, f"faults=[{flaps}]"])
+        cut = build_world(sc, run_seed_sequence(seed))
+        full = build_world(sc, run_seed_sequence(seed))
+        full.horizon = math.inf
+        cut.env.run(until=sc.timing.duration)
+        full.env.run(until=sc.timing.duration)
+        assert np.array_equal(cut.pos, full.pos), (seed, v)
+        assert cut.rec.events == full.rec.events
+        checked += 1
+    assert checked >= 2
+
+
+@pytest.mark.parametrize("model", ["single_integrator", "unicycle"])
+def test_a_partial_plan_is_completed_exactly_where_it_would_run_out(model: str) -> None:
+    """Plans level: following a cut plan with ``extend`` is following the full plan, bit
+    for bit, for both models (the unicycle passes the cut's last vertex, which is an
+    intermediate one of the full plan, instead of tracking it as final)."""
+    full = np.cumsum(np.vstack([[0.2, 0.2], np.tile([[0.03, 0.01], [0.01, 0.03]], (4, 1))]), 0)
+    full.flags.writeable = False
+    runs = []
+    for cut in (None, 3):
+        plans = Plans(1)
+        if cut is None:
+            plans.set(0, full)
+        else:
+            plans.set(0, full[:cut], partial=True)
+            plans.extend = lambda i: full
+        pos, heading = full[:1].copy(), np.array([0.3])
+        moving = np.ones(1, bool)
+        for _ in range(300):
+            if model == "unicycle":
+                step_unicycle(pos, heading, plans, moving, 0.1, 2.0, 0.01, 0.01)
+            else:
+                advance_single_integrator(pos, plans, moving, 0.1, 0.01, 1)
+        runs.append((pos.copy(), heading.copy(), int(plans.index[0]), plans.paths[0]))
+    (pa, ha, ia, _), (pb, hb, ib, fb) = runs
+    assert np.array_equal(pa, pb) and np.array_equal(ha, hb) and ia == ib
+    assert fb is full and ia >= 3  # it did get past the cut, on the full plan
