@@ -292,7 +292,8 @@ def _processes_with(marker: str) -> list[int]:
 
 @pytest.mark.skipif(not Path("/proc/self/environ").exists(), reason="needs /proc")
 def test_ctrl_c_stops_cleanly_and_says_how_to_resume(tmp_path: Path) -> None:
-    spec = _write_spec(tmp_path, {**SPEC, "chunk_size": 4})
+    # 800 runs (~8 s of work at 10 ms a run): it must still be running when stopped.
+    spec = _write_spec(tmp_path, {**SPEC, "replications": 400, "chunk_size": 4})
     out = tmp_path / "ds"
     marker = f"DESIM_TEST_MARKER={os.getpid()}-{time.monotonic_ns()}"
     env = dict(os.environ, DESIM_TEST_MARKER=marker.split("=", 1)[1])
@@ -316,7 +317,7 @@ def test_ctrl_c_stops_cleanly_and_says_how_to_resume(tmp_path: Path) -> None:
     assert _processes_with(marker) == []  # workers terminated, none left behind
     assert _leftovers(out) == []
     chunks = {p.stem for p in (out / "runs").glob("*.parquet")}
-    assert 2 <= len(chunks) < 50
+    assert 2 <= len(chunks) < 200
     for name in TABLES:  # no shard of a chunk whose runs shard is missing
         assert {p.stem for p in (out / name).glob("*.parquet")} <= chunks
     runs = _table(out, "runs")
@@ -325,8 +326,9 @@ def test_ctrl_c_stops_cleanly_and_says_how_to_resume(tmp_path: Path) -> None:
 
 @pytest.mark.skipif(not Path("/proc/self/environ").exists(), reason="needs /proc")
 def test_ctrl_c_terminates_busy_workers_instead_of_waiting(tmp_path: Path) -> None:
-    # One chunk of 400 runs (~9 s of work): stopping must not wait for it to finish.
-    spec = _write_spec(tmp_path, {**SPEC, "replications": 200, "chunk_size": 400})
+    # One chunk of 2,000 runs (~20 s of work at 10 ms a run; the engine got 3x faster
+    # and 400 runs began to finish before the signal): stopping must not wait for it.
+    spec = _write_spec(tmp_path, {**SPEC, "replications": 1000, "chunk_size": 2000})
     out = tmp_path / "ds"
     marker = f"DESIM_TEST_MARKER={os.getpid()}-{time.monotonic_ns()}"
     env = dict(os.environ, DESIM_TEST_MARKER=marker.split("=", 1)[1])
@@ -346,8 +348,8 @@ def test_ctrl_c_terminates_busy_workers_instead_of_waiting(tmp_path: Path) -> No
     t0 = time.monotonic()
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
-    assert proc.returncode == 130 and "0 of 400 runs complete" in err
-    assert time.monotonic() - t0 < 5.0  # vs >= 8.8 s for the chunk to finish
+    assert proc.returncode == 130 and "0 of 2000 runs complete" in err
+    assert time.monotonic() - t0 < 5.0  # vs ~20 s for the chunk to finish
     assert _processes_with(marker) == []
     assert not list(out.rglob("chunk-*.parquet")) and _leftovers(out) == []
 
