@@ -155,17 +155,9 @@ class ProtocolDriver:
         elif isinstance(action, proto.CancelTimer):
             self.timers.pop(action.name, None)
         elif isinstance(action, proto.SetWaypoint):
-            w.waypoint[i] = np.asarray(action.point, float)
-            w.waypoint_reported[i] = False
-            w.waypoints_set += 1
-            # The sign test's window holds distances to the *old* goal (a helper at rest
-            # near it: no decreases); against the far waypoint that reads as "stuck far
-            # from the goal" and the helper would declare itself failed at once (seen
-            # in paper-fig5).  A new goal starts a new window.
-            w.detectors[i].reset()
+            w.set_waypoint(i, action.point)  # also restarts the detector's window
         elif isinstance(action, proto.ClearWaypoint):
-            w.waypoint[i] = None
-            w.detectors[i].reset()
+            w.clear_waypoint(i)
         elif isinstance(action, proto.Note):
             pass  # a remark for monitors and logs; no effect on the world
         else:

@@ -134,6 +134,7 @@ class World:
         self.listeners: list = []
         self.waypoint_reported = np.zeros(n, dtype=bool)
         self.waypoints_set = 0  # how often the protocol redirected a vehicle
+        self._waypoint_events: list[simpy.Event | None] = [None] * n  # waypoint_event
         self.channel = None  # desim.network.Channel when the run uses the network
         self.monitor = None  # protocol invariant monitor, when enabled
         self.drivers: list = []
@@ -406,6 +407,41 @@ class World:
     def _notify(self, i: int, kind: str) -> None:
         for fn in self.listeners:
             fn(i, kind)
+
+    # ---------------------------------------------------------------- waypoints
+    def set_waypoint(self, i: int, point) -> None:
+        """Send vehicle i to a protocol waypoint p* instead of its centroid (seed IV,
+        the helper's MovingToWaypoint); the radio carries out ``SetWaypoint`` here.
+
+        Faults armed with ``trigger = "waypoint"`` (a helper failing while it moves)
+        begin now: :meth:`waypoint_event` is succeeded.
+        """
+        self.waypoint[i] = np.asarray(point, float)
+        self.waypoint_reported[i] = False
+        self.waypoints_set += 1
+        # The sign test's window holds distances to the *old* goal (a helper at rest
+        # near it: no decreases); against the far waypoint that reads as "stuck far
+        # from the goal" and the helper would declare itself failed at once (seen
+        # in paper-fig5).  A new goal starts a new window.
+        self.detectors[i].reset()
+        ev = self._waypoint_events[i]
+        if ev is not None:
+            self._waypoint_events[i] = None
+            ev.succeed()
+
+    def clear_waypoint(self, i: int) -> None:
+        """Vehicle i heads for its centroid again (``ClearWaypoint``); a new goal
+        starts a new detector window, as in :meth:`set_waypoint`."""
+        self.waypoint[i] = None
+        self.detectors[i].reset()
+
+    def waypoint_event(self, i: int) -> simpy.Event:
+        """A SimPy event succeeded at vehicle i's next :meth:`set_waypoint` (shared by
+        every process waiting for it; no randomness, so runs stay reproducible)."""
+        ev = self._waypoint_events[i]
+        if ev is None:
+            ev = self._waypoint_events[i] = self.env.event()
+        return ev
 
     # ------------------------------------------------------------------- faults
     def apply_fault(self, i: int, kind: str, start: bool) -> None:
