@@ -344,7 +344,12 @@ def _density(row: pd.Series) -> object:
 
 
 def _faults_at_end(row: pd.Series, events: pd.DataFrame | None) -> dict[int, str]:
-    """Vehicle -> fault kind in force at the end of the run."""
+    """Vehicle -> fault kind in force at the end of the run.
+
+    Without events the schedule in the ``faults`` column is read; a fault with
+    ``trigger = "waypoint"`` is left out there (when it began is known from the events
+    only, and it may never have begun).
+    """
     active: dict[int, str] = {}
     if events is not None and len(events):
         ev = events[events["kind"].isin(["fault_injected", "fault_cleared"])]
@@ -356,6 +361,8 @@ def _faults_at_end(row: pd.Series, events: pd.DataFrame | None) -> dict[int, str
         return active
     duration = float(row.get("timing.duration", math.inf))
     for f in _literal(row.get("faults", "[]")) or []:
+        if f.get("trigger", "time") != "time":
+            continue
         end = f.get("end")
         if f["start"] < duration and (end is None or end >= duration):
             active[int(f["vehicle"])] = f["kind"]

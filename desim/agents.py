@@ -2,11 +2,11 @@
 
 Per vehicle: a sensing loop (own period and phase: measure, goal, replan; every
 ``detector.period`` it also feeds the sign-test detector) and, when enabled, beacon and
-protocol loops (:mod:`desim.protocol_agent`).  Fleet-wide: the fault schedule and the
-timeseries sampler.  Motion has no process of its own: the fixed-step integrator runs
-on demand (:meth:`desim.world.World.sync`), which gives the same trajectory as a process
-ticking every ``motion_step`` because the dynamics are decoupled given the plans and the
-plans change only at events.
+protocol loops (:mod:`desim.protocol_agent`).  Fleet-wide: the fault schedule (plus one
+process per waypoint-triggered fault) and the timeseries sampler.  Motion has no process
+of its own: the fixed-step integrator runs on demand (:meth:`desim.world.World.sync`),
+which gives the same trajectory as a process ticking every ``motion_step`` because the
+dynamics are decoupled given the plans and the plans change only at events.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ __all__ = [
     "fault_process",
     "sampler_process",
     "sensing_process",
+    "waypoint_fault_process",
 ]
 
 Proc = Generator[simpy.Event, object, None]
@@ -59,9 +60,16 @@ def sampler_process(env: simpy.Environment, world: World) -> Proc:
 
 
 def fault_process(env: simpy.Environment, world: World) -> Proc:
-    """Carry out the fault schedule, given as data (DESIGN 3.6), in time then input order."""
+    """Carry out the fault schedule, given as data (DESIGN 3.6), in time then input order.
+
+    Faults with ``trigger = "waypoint"`` each get a :func:`waypoint_fault_process` (in
+    input order); the time-triggered ones are carried out here, as they always were.
+    """
     changes: list[tuple[float, int, int, str, bool]] = []
     for k, f in enumerate(world.sc.faults):
+        if f.trigger == "waypoint":
+            env.process(waypoint_fault_process(env, world, k))
+            continue
         changes.append((f.start, k, f.vehicle, f.kind, True))
         if f.end is not None:
             changes.append((f.end, k, f.vehicle, f.kind, False))
@@ -70,6 +78,26 @@ def fault_process(env: simpy.Environment, world: World) -> Proc:
         if t > env.now:
             yield env.timeout(t - env.now)
         world.apply_fault(vehicle, kind, start)
+
+
+def waypoint_fault_process(env: simpy.Environment, world: World, k: int) -> Proc:
+    """Fault ``k`` with ``trigger = "waypoint"`` (:class:`desim.config.FaultConfig`).
+
+    Armed at ``start``; begins then if the vehicle already heads for a protocol
+    waypoint, else at its next :meth:`~desim.world.World.set_waypoint` (the SimPy event
+    of :meth:`~desim.world.World.waypoint_event`, processed at that same time); lasts
+    ``end - start`` from then.  If no waypoint comes before the run ends the process is
+    still waiting when the run stops: the fault never began and nothing is recorded.
+    """
+    f = world.sc.faults[k]
+    if f.start > env.now:
+        yield env.timeout(f.start - env.now)
+    if world.waypoint[f.vehicle] is None:
+        yield world.waypoint_event(f.vehicle)
+    world.apply_fault(f.vehicle, f.kind, True)  # syncs the steps due first
+    if f.duration is not None:
+        yield env.timeout(f.duration)
+        world.apply_fault(f.vehicle, f.kind, False)
 
 
 def beacon_process(env: simpy.Environment, world: World, i: int, phase: float) -> Proc:

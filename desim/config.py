@@ -14,7 +14,14 @@ from __future__ import annotations
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SerializerFunctionWrapHandler,
+    model_serializer,
+    model_validator,
+)
 
 from desim.detector import DetectorConfig
 from desim.navigation import NavigationConfig
@@ -141,18 +148,46 @@ class ObstacleConfig(_Frozen):
 
 
 class FaultConfig(_Frozen):
-    """One entry of the fault schedule (seed VI.A: failures injected as data)."""
+    """One entry of the fault schedule (seed VI.A: failures injected as data).
+
+    ``trigger = "time"`` (the default): the fault begins at ``start`` and clears at
+    ``end`` (never, without one).  ``trigger = "waypoint"``: a helper failing while it
+    moves (seed IV, MovingToWaypoint).  The fault is armed at ``start`` and begins at
+    the first moment at or after it when the vehicle heads for a protocol waypoint (at
+    :meth:`desim.world.World.set_waypoint`, or at ``start`` itself if it has one then);
+    with an ``end`` it lasts ``end - start`` from that moment.  If the vehicle never
+    heads for a waypoint before the run ends, the fault never begins and nothing is
+    recorded.  Either way it is recorded by ``fault_injected`` / ``fault_cleared``
+    events (``detail`` = kind).  No randomness is involved.
+
+    A time-triggered fault serializes without ``trigger``, as before the field existed,
+    so the `runs` table's ``faults`` column, ``sweep.json`` and plan digests of existing
+    scenarios and sweeps are unchanged.
+    """
 
     vehicle: Annotated[int, Field(ge=0)]
     kind: Literal["navigation", "total", "stuck"]
     start: NonNegativeFloat
     end: NonNegativeFloat | None = None
+    trigger: Literal["time", "waypoint"] = "time"
 
     @model_validator(mode="after")
     def _window(self) -> FaultConfig:
         if self.end is not None and self.end <= self.start:
             raise ValueError(f"end={self.end} must be after start={self.start}")
         return self
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler: SerializerFunctionWrapHandler) -> dict[str, object]:
+        data = handler(self)
+        if self.trigger == "time":
+            data.pop("trigger", None)
+        return data
+
+    @property
+    def duration(self) -> float | None:
+        """How long the fault lasts once it began (None: permanent)."""
+        return None if self.end is None else self.end - self.start
 
 
 class TimingConfig(_Frozen):
