@@ -195,6 +195,23 @@ class SwarmSpec(_Frozen):
     uniformly in the first half of the run and last 10-40% of it (a fault is permanent
     with probability ``permanent``).  A feature left off keeps the base scenario's value;
     drawn faults replace the base's unless ``keep_base_faults``.
+
+    Many concurrent failures (each off by default, and then drawing nothing, so plans
+    of specs without them are unchanged; each draws from its own new child stream):
+
+    * ``fault_fraction = [low, high]``: ``max(1, round(u * n))`` distinct vehicles fail
+      (the first of a permutation of the fleet), ``u`` uniform in the range, instead of
+      ``1..max_faults`` vehicles drawn with repetition.
+    * ``flap``: probability that a failing vehicle's fault flaps: 2 or 3 failure
+      windows alternating with recoveries (fail, recover, fail[, recover, fail]), the
+      first starting in the first 40% of the run, every window and gap 4-12% of it
+      long, so all end inside the run and none overlap.  With ``permanent`` the last
+      window has no end.
+    * ``helping``: probability that a failing vehicle's fault (the last window of a
+      flapping one, so a late start cannot run into the earlier windows) has
+      ``trigger = "waypoint"``: it is armed at its start and begins when the vehicle
+      next heads for a protocol waypoint, a helper failing while it moves
+      (:class:`desim.config.FaultConfig`).
     """
 
     features: list[SwarmFeature] = Field(default_factory=lambda: list(SWARM_FEATURES))
@@ -210,11 +227,18 @@ class SwarmSpec(_Frozen):
     noise_sigma: Range = (0.0, 0.005)
     burst_p_good_to_bad: Range = (0.01, 0.1)
     burst_p_bad_to_good: Range = (0.2, 0.6)
+    fault_fraction: Range | None = None  # fraction of the fleet failing (distinct vehicles)
+    flap: Annotated[float, Field(ge=0, le=1)] = 0.0  # probability a fault flaps
+    helping: Annotated[float, Field(ge=0, le=1)] = 0.0  # probability of trigger "waypoint"
 
     @model_validator(mode="after")
     def _ranges(self) -> SwarmSpec:
         if len(set(self.features)) != len(self.features):
             raise ValueError(f"features has duplicates: {self.features!r}")
+        if self.fault_fraction is not None:
+            lo, hi = self.fault_fraction
+            if not 0 < lo <= hi <= 1:
+                raise ValueError(f"fault_fraction=({lo}, {hi}) must satisfy 0 < low <= high <= 1")
         for name in ("loss", "duplication", "noise_sigma", "burst_p_good_to_bad"):
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi:
@@ -227,6 +251,28 @@ class SwarmSpec(_Frozen):
     def keys(self) -> set[str]:
         """Scenario fields this mode may set (a factor may not set them too)."""
         return {_SWARM_KEYS[f] for f in self.features}
+
+
+#: Child streams of the fault options (``_swarm_rng(root, r, 3, k)``); flags use
+#: ``(1,)``, feature values ``(2, index)`` and random factors ``(0, key id)``.
+_FAULT_FRACTION_STREAM, _FLAP_STREAM, _HELPING_STREAM = (3, 0), (3, 1), (3, 2)
+#: A flapping fault: its first window starts in this fraction of the run, and every
+#: window and gap lasts a fraction in this range (3 windows + 2 gaps end inside the run).
+_FLAP_START = 0.4
+_FLAP_SEGMENT = (0.04, 0.12)
+
+
+def _flap_windows(rng: np.random.Generator, duration: float) -> list[tuple[float, float]]:
+    """2 or 3 failure windows, alternating with recoveries, all inside the run."""
+    t = float(rng.uniform(0.0, _FLAP_START * duration))
+    windows = []
+    for k in range(int(rng.integers(2, 4))):
+        if k:
+            t += float(rng.uniform(*_FLAP_SEGMENT)) * duration  # recovered meanwhile
+        end = t + float(rng.uniform(*_FLAP_SEGMENT)) * duration
+        windows.append((t, end))
+        t = end
+    return windows
 
 
 def _swarm_rng(root: int, run_id: int, *tail: int) -> np.random.Generator:
@@ -258,15 +304,31 @@ def draw_swarm(
         on.append(feature)
         if feature == "faults":
             faults = []
-            for _ in range(int(rng.integers(1, spec.max_faults + 1))):
-                vehicle = int(rng.integers(n))
+            vehicles: list[int] | None = None
+            if spec.fault_fraction is None:
+                count = int(rng.integers(1, spec.max_faults + 1))
+            else:
+                pick = _swarm_rng(root, run_id, *_FAULT_FRACTION_STREAM)
+                count = max(1, round(float(pick.uniform(*spec.fault_fraction)) * n))
+                vehicles = [int(v) for v in pick.permutation(n)[:count]]
+            flap = _swarm_rng(root, run_id, *_FLAP_STREAM) if spec.flap > 0 else None
+            helping = _swarm_rng(root, run_id, *_HELPING_STREAM) if spec.helping > 0 else None
+            for k in range(count):
+                vehicle = int(rng.integers(n)) if vehicles is None else vehicles[k]
                 kind = spec.fault_kinds[int(rng.integers(len(spec.fault_kinds)))]
                 start, end = window(rng)
                 permanent = rng.random() < spec.permanent
-                faults.append(
-                    {"vehicle": vehicle, "kind": kind, "start": start}
-                    | ({} if permanent else {"end": end})
-                )
+                windows = [(start, end)]
+                if flap is not None and flap.random() < spec.flap:
+                    windows = _flap_windows(flap, duration)
+                moving = helping is not None and helping.random() < spec.helping
+                for w, (start, end) in enumerate(windows):
+                    last = w == len(windows) - 1
+                    faults.append(
+                        {"vehicle": vehicle, "kind": kind, "start": start}
+                        | ({} if permanent and last else {"end": end})
+                        | ({"trigger": "waypoint"} if moving and last else {})
+                    )
             base = [f.model_dump(mode="json") for f in scenario.faults]
             out["faults"] = (base if spec.keep_base_faults else []) + faults
         elif feature == "partition":
