@@ -196,6 +196,9 @@ class SwarmSpec(_Frozen):
     with probability ``permanent``).  A feature left off keeps the base scenario's value;
     drawn faults replace the base's unless ``keep_base_faults``.
 
+    ``always`` lists features switched on in every run whatever ``p`` (their on/off
+    flag is still drawn, so it shifts no other draw).
+
     Many concurrent failures (each off by default, and then drawing nothing, so plans
     of specs without them are unchanged; each draws from its own new child stream):
 
@@ -203,9 +206,10 @@ class SwarmSpec(_Frozen):
       (the first of a permutation of the fleet), ``u`` uniform in the range, instead of
       ``1..max_faults`` vehicles drawn with repetition.
     * ``flap``: probability that a failing vehicle's fault flaps: 2 or 3 failure
-      windows alternating with recoveries (fail, recover, fail[, recover, fail]), the
-      first starting in the first 40% of the run, every window and gap 4-12% of it
-      long, so all end inside the run and none overlap.  With ``permanent`` the last
+      windows alternating with recoveries (fail, recover, fail[, recover, fail]), every
+      window and gap a fraction of the run uniform in ``flap_length`` (default 4-12%),
+      the first starting uniformly in the first ``1 - 5 * flap_length[1]`` of the run
+      (40%), so all end inside the run and none overlap.  With ``permanent`` the last
       window has no end.
     * ``helping``: probability that a failing vehicle's fault (the last window of a
       flapping one, so a late start cannot run into the earlier windows) has
@@ -216,6 +220,7 @@ class SwarmSpec(_Frozen):
 
     features: list[SwarmFeature] = Field(default_factory=lambda: list(SWARM_FEATURES))
     p: Annotated[float, Field(ge=0, le=1)] = 0.5
+    always: list[SwarmFeature] = Field(default_factory=list)  # on in every run
     max_faults: Annotated[int, Field(ge=1, le=1000)] = 2
     fault_kinds: list[Literal["navigation", "stuck", "total"]] = Field(
         default_factory=lambda: ["navigation", "stuck"], min_length=1
@@ -229,16 +234,23 @@ class SwarmSpec(_Frozen):
     burst_p_bad_to_good: Range = (0.2, 0.6)
     fault_fraction: Range | None = None  # fraction of the fleet failing (distinct vehicles)
     flap: Annotated[float, Field(ge=0, le=1)] = 0.0  # probability a fault flaps
+    flap_length: Range = (0.04, 0.12)  # each flap window and gap, fraction of the run
     helping: Annotated[float, Field(ge=0, le=1)] = 0.0  # probability of trigger "waypoint"
 
     @model_validator(mode="after")
     def _ranges(self) -> SwarmSpec:
         if len(set(self.features)) != len(self.features):
             raise ValueError(f"features has duplicates: {self.features!r}")
+        missing = [f for f in self.always if f not in self.features]
+        if missing:
+            raise ValueError(f"always={self.always!r} lists {missing[0]!r}, not in features")
         if self.fault_fraction is not None:
             lo, hi = self.fault_fraction
             if not 0 < lo <= hi <= 1:
                 raise ValueError(f"fault_fraction=({lo}, {hi}) must satisfy 0 < low <= high <= 1")
+        lo, hi = self.flap_length
+        if not 0 < lo <= hi <= 0.2:
+            raise ValueError(f"flap_length=({lo}, {hi}) must satisfy 0 < low <= high <= 0.2")
         for name in ("loss", "duplication", "noise_sigma", "burst_p_good_to_bad"):
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi:
@@ -256,20 +268,20 @@ class SwarmSpec(_Frozen):
 #: Child streams of the fault options (``_swarm_rng(root, r, 3, k)``); flags use
 #: ``(1,)``, feature values ``(2, index)`` and random factors ``(0, key id)``.
 _FAULT_FRACTION_STREAM, _FLAP_STREAM, _HELPING_STREAM = (3, 0), (3, 1), (3, 2)
-#: A flapping fault: its first window starts in this fraction of the run, and every
-#: window and gap lasts a fraction in this range (3 windows + 2 gaps end inside the run).
-_FLAP_START = 0.4
-_FLAP_SEGMENT = (0.04, 0.12)
 
 
-def _flap_windows(rng: np.random.Generator, duration: float) -> list[tuple[float, float]]:
-    """2 or 3 failure windows, alternating with recoveries, all inside the run."""
-    t = float(rng.uniform(0.0, _FLAP_START * duration))
+def _flap_windows(
+    rng: np.random.Generator, duration: float, length: tuple[float, float]
+) -> list[tuple[float, float]]:
+    """2 or 3 failure windows alternating with recoveries, each window and gap a
+    fraction ``length`` of the run; the first starts early enough (3 windows and 2 gaps
+    of the longest length fit after it) that all end inside the run."""
+    t = float(rng.uniform(0.0, (1.0 - 5 * length[1]) * duration))
     windows = []
     for k in range(int(rng.integers(2, 4))):
         if k:
-            t += float(rng.uniform(*_FLAP_SEGMENT)) * duration  # recovered meanwhile
-        end = t + float(rng.uniform(*_FLAP_SEGMENT)) * duration
+            t += float(rng.uniform(*length)) * duration  # recovered meanwhile
+        end = t + float(rng.uniform(*length)) * duration
         windows.append((t, end))
         t = end
     return windows
@@ -298,7 +310,8 @@ def draw_swarm(
         return start, start + float(rng.uniform(0.1, 0.4)) * duration
 
     for index, feature in enumerate(SWARM_FEATURES):
-        if feature not in spec.features or not flags[index] or (feature == "partition" and n < 2):
+        drawn = flags[index] or feature in spec.always
+        if feature not in spec.features or not drawn or (feature == "partition" and n < 2):
             continue
         rng = _swarm_rng(root, run_id, 2, index)
         on.append(feature)
@@ -320,7 +333,7 @@ def draw_swarm(
                 permanent = rng.random() < spec.permanent
                 windows = [(start, end)]
                 if flap is not None and flap.random() < spec.flap:
-                    windows = _flap_windows(flap, duration)
+                    windows = _flap_windows(flap, duration, spec.flap_length)
                 moving = helping is not None and helping.random() < spec.helping
                 for w, (start, end) in enumerate(windows):
                     last = w == len(windows) - 1

@@ -165,6 +165,60 @@ def test_planned_runs_with_every_option_validate_and_run() -> None:
         assert "fault_injected" in kinds
 
 
+def test_flap_length_sets_the_windows_and_gaps() -> None:
+    plan = _plan(fault_fraction=[0.2, 0.5], flap=1.0, permanent=0.0, flap_length=[0.15, 0.2])
+    for _, faults in _faults(plan):
+        for windows in _by_vehicle(faults).values():
+            assert windows[0]["start"] == 0.0  # 1 - 5 * 0.2: no room before the first
+            for a, b in itertools.pairwise(windows):
+                assert 0.15 * DURATION <= b["start"] - a["end"] <= 0.2 * DURATION
+            for w in windows:
+                assert 0.15 * DURATION <= w["end"] - w["start"] <= 0.2 * DURATION
+                assert w["end"] < DURATION
+
+
+def test_always_switches_a_feature_on_without_moving_other_draws() -> None:
+    spec = {**SPEC, "swarm": {"features": ["faults", "loss", "outage"], "p": 0.5}}
+    sometimes = make_plan(load_spec(spec)[0])
+    spec["swarm"] = {**spec["swarm"], "always": ["faults"]}
+    always = make_plan(load_spec(spec)[0])
+    added = 0
+    for a, b in zip(sometimes.runs, always.runs, strict=True):
+        pa, pb = json.loads(a.params), json.loads(b.params)
+        assert "faults" in pb and "faults" in b.swarm.split(",")
+        if "faults" in pa:
+            assert pa == pb and a.swarm == b.swarm
+        else:
+            added += 1
+            assert {k: v for k, v in pb.items() if k != "faults"} == pa
+    assert 0.3 < added / len(always.runs) < 0.7
+
+
+def test_fleet_stress_draws_a_fraction_of_a_large_fleet_and_runs() -> None:
+    from desim import simulate
+    from desim.rng import run_seed_sequence
+    from scenarios.sweep import build_scenario, read_spec
+
+    data, _, where = read_spec("fleet-stress")
+    spec, _ = load_spec({**data, "replications": 40})  # the sweep's first 40 runs
+    assert spec.swarm is not None and spec.swarm.always == ["faults"]
+    assert "protocol.variant" not in spec.factors  # left to the base (and overrides)
+    plan = make_plan(spec, where)
+    sizes, triggered = set(), 0
+    for r in plan.runs:
+        p = json.loads(r.params)
+        n, vehicles = p["fleet.count"], {f["vehicle"] for f in p["faults"]}
+        sizes.add(n)
+        assert max(1, round(0.1 * n)) <= len(vehicles) <= max(1, round(0.3 * n))
+        triggered += sum(f.get("trigger") == "waypoint" for f in p["faults"])
+    assert min(sizes) >= 10 and max(sizes) <= 40 and len(sizes) > 10
+    assert triggered > 0
+    for r in plan.runs[:2]:
+        sc = build_scenario(plan.base, r.params, "fleet-stress")
+        res = simulate(sc, seed_sequence=run_seed_sequence(spec.seed, r.run_id), baseline=False)
+        assert res.run["error"] is None and res.run["faults_injected"] > 0
+
+
 @pytest.mark.parametrize(
     ("swarm", "needle"),
     [
@@ -174,6 +228,9 @@ def test_planned_runs_with_every_option_validate_and_run() -> None:
         ({"flap": 1.5}, "swarm.flap"),
         ({"helping": -0.1}, "swarm.helping"),
         ({"helping": "often"}, "swarm.helping"),
+        ({"flap_length": [0.1, 0.3]}, "flap_length=(0.1, 0.3)"),
+        ({"flap_length": [0.0, 0.1]}, "flap_length=(0.0, 0.1)"),
+        ({"always": ["noise"]}, "'noise', not in features"),
     ],
 )
 def test_bad_options_are_one_line_errors_naming_the_field(swarm: dict, needle: str) -> None:
