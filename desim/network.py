@@ -349,6 +349,16 @@ class Channel:
         self._graph_t: float | None = None
         self._graph: nx.Graph | None = None
         self._deliver_cb = self._deliver  # bound once: one attribute lookup per message
+        self._observer: Any = None
+
+    def observe(self, observer: Any) -> None:
+        """Tell ``observer`` of every copy put in flight and every one never delivered.
+
+        ``observer.in_flight(dst, payload)`` is called when a copy is scheduled for
+        delivery and ``observer.gone(dst, payload)`` when a scheduled copy finds its
+        receiver dead (the protocol's invariant monitor keeps the messages in flight so).
+        """
+        self._observer = observer
 
     # -- public API ---------------------------------------------------------------------
 
@@ -557,6 +567,8 @@ class Channel:
             return
         index = len(self._fate)
         self._fate.append("in_flight")
+        if self._observer is not None:
+            self._observer.in_flight(dst, payload)
         envelope = _make_envelope(mid, src, dst, kind, payload, now, copy, episode)
         self.env.timeout(delay, (index, envelope)).callbacks.append(self._deliver_cb)
 
@@ -565,6 +577,8 @@ class Channel:
         dst = envelope.dst
         if self._alive is not None and not self._alive(dst):
             self._fate[index] = "undeliverable"
+            if self._observer is not None:
+                self._observer.gone(dst, envelope.payload)
             return
         self._tdeliver[index] = self.env.now
         self._fate[index] = "duplicated" if envelope.copy else "delivered"

@@ -19,6 +19,7 @@ measured positions.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -29,6 +30,8 @@ from desim.geometry import move_cost_line1, move_cost_line2, neighbours
 from desim.network import Envelope, receive
 from protocol import machine as _machine
 from protocol import messages as proto
+from protocol.fsm import VARIANTS
+from protocol.rtt import RttEstimator
 
 if TYPE_CHECKING:
     from desim.world import World
@@ -60,9 +63,15 @@ class ProtocolDriver:
         self.i = i
         self.enabled = enabled
         self.config = world.sc.protocol
+        self.variant = VARIANTS[self.config.variant]
         self.state = _machine.initial_state(i, self.config)
         self.timers: dict[str, tuple[float, object]] = {}  # name -> (deadline, token)
         world.protocol_state[i] = self.state.role_state if enabled else "-"
+        # Adaptive timeouts (protocol.rtt): send times of the messages whose answer
+        # gives a round-trip sample, keyed by what the answer names.
+        cfg = self.config
+        self.rtt = RttEstimator(cfg.rto_min, cfg.rto_max) if cfg.adaptive else None
+        self._asked: dict[tuple, float] = {}
 
     # -------------------------------------------------------------- timers
     def next_timeout(self) -> float | None:
@@ -84,6 +93,8 @@ class ProtocolDriver:
             return
         w, i = self.world, self.i
         self.state, actions, transitions = _machine.step(self.state, event, self.config)
+        if self.rtt is not None:
+            actions = tuple(self._adapt(a) for a in actions)
         for tr in transitions:
             w.rec.event(
                 w.env.now,
@@ -100,11 +111,77 @@ class ProtocolDriver:
         for action in actions:
             self.carry_out(action)
         if w.monitor is not None:
-            for v in w.monitor.observe(w.env.now, i, event, transitions, actions):
+            for v in w.monitor.observe(w.env.now, i, event, transitions, actions, self.state):
                 w.record_violation(v)
+
+    def fault_event(self) -> proto.FaultDetected:
+        """``FaultDetected`` naming the point the variant asks for (``fault_point``)."""
+        w, i = self.world, self.i
+        goal = (float(w.goal[i, 0]), float(w.goal[i, 1]))
+        wp = w.waypoint[i]
+        way = None if wp is None else (float(wp[0]), float(wp[1]))
+        return proto.FaultDetected(_machine.fault_point(self.variant, goal, way))
+
+    # -------------------------------------------------------------- adaptive timeouts
+    def _adapt(self, action: object) -> object:
+        """A StartTimer of a negotiation timer gets the measured round-trip timeout."""
+        if not isinstance(action, proto.StartTimer):
+            if isinstance(action, proto.Send):
+                self._note_sent(action.message)
+            return action
+        rtt, cfg, s = self.rtt, self.config, self.state
+        name = action.name
+        if name == "response":
+            delay = rtt.rto(None, cfg.response_timeout)
+        elif name == "reply":
+            delay = rtt.rto(s.offered_to, cfg.reply_timeout)
+        elif name == "confirm":
+            delay = rtt.rto(s.peer, cfg.confirm_timeout)
+        elif name == "offer":
+            # the requester's collection window, then the Offer's way back
+            if rtt.samples == 0:
+                delay = cfg.offer_timeout
+            else:
+                delay = min(cfg.rto_max, rtt.rto(None, cfg.response_timeout)
+                            + rtt.rto(s.peer, cfg.reply_timeout))  # fmt: skip
+        else:
+            return action
+        return proto.StartTimer(name, delay, action.token)
+
+    def _note_sent(self, m: object) -> None:
+        now = self.world.env.now
+        if isinstance(m, proto.Request):
+            self._asked[("Request", m.episode)] = now
+        elif isinstance(m, proto.Offer | proto.Accept):
+            key = (type(m).__name__, m.dst, m.episode)
+            # Karn's rule: an answer to a message sent twice gives no sample
+            self._asked[key] = math.nan if key in self._asked else now
+
+    def _sample(self, m: object) -> None:
+        now = self.world.env.now
+        if isinstance(m, proto.Response):
+            t0 = self._asked.get(("Request", m.episode))
+            seen = ("Response", m.src, m.episode)
+            if t0 is None or seen in self._asked:
+                return
+            self._asked[seen] = now  # one sample per responder and episode
+        elif isinstance(m, proto.Accept):
+            t0 = self._asked.pop(("Offer", m.src, m.episode), None)
+        elif isinstance(m, proto.Decline):
+            t0 = self._asked.pop(("Offer", m.src, m.episode), None)
+            if t0 is None:
+                t0 = self._asked.pop(("Accept", m.src, m.episode), None)
+        elif isinstance(m, proto.Confirm):
+            t0 = self._asked.pop(("Accept", m.src, m.episode), None)
+        else:
+            return
+        if t0 is not None and not math.isnan(t0):
+            self.rtt.add(m.src, now - t0)
 
     def on_message(self, env: Envelope) -> None:
         msg = env.payload
+        if self.rtt is not None:
+            self._sample(msg)
         cost = None
         if isinstance(msg, proto.Request) and msg.src != self.i:
             cost = self.helper_term(msg.src, np.asarray(msg.p_star, float))
@@ -181,7 +258,28 @@ def radio_process(env: simpy.Environment, world: World, i: int, driver: Protocol
                 world.heard_pos[i, payload.src] = (payload.x, payload.y)
         elif world.alive[i]:
             driver.on_message(item)
+        elif world.monitor is not None:
+            # delivered to a vehicle that died meanwhile: it is never handled
+            for v in world.monitor.gone(env.now, i, payload):
+                world.record_violation(v)
         driver.fire_due()
+
+
+class _MonitorTap:
+    """Tells the invariant monitor which protocol messages the channel has in flight."""
+
+    def __init__(self, world: World) -> None:
+        self.world = world
+
+    def in_flight(self, dst: int, payload: object) -> None:
+        if isinstance(payload, proto.MESSAGE_TYPES):
+            self.world.monitor.in_flight(dst, payload)
+
+    def gone(self, dst: int, payload: object) -> None:
+        if isinstance(payload, proto.MESSAGE_TYPES):
+            w = self.world
+            for v in w.monitor.gone(w.env.now, dst, payload):
+                w.record_violation(v)
 
 
 def start_radio(
@@ -196,10 +294,11 @@ def start_radio(
         from protocol.invariants import Monitor
 
         world.monitor = Monitor(world.sc.protocol, margin=world.sc.timing.sensing_period)
+        world.channel.observe(_MonitorTap(world))
 
     def on_local(vehicle: int, kind: str) -> None:
         if kind == "fault_detected":
-            ev: object = proto.FaultDetected(tuple(float(x) for x in world.target[vehicle]))
+            ev: object = drivers[vehicle].fault_event()
         elif kind == "recovery_detected":
             ev = proto.RecoveryDetected()
         else:

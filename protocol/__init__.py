@@ -5,19 +5,30 @@ decisions leave as actions.  The same :func:`step` is driven by the simulator's
 agents and by the exhaustive :func:`explore`.
 
 - :mod:`protocol.messages`: messages, driver events, machine actions.
-- :mod:`protocol.fsm`: the ``paper`` and ``hardened`` transition tables.
-- :mod:`protocol.machine`: machine state and :func:`step`.
+- :mod:`protocol.fsm`: the ``paper``, ``hardened`` and ``robust`` transition tables.
+- :mod:`protocol.machine`: machine state, :func:`step` and :func:`fault_point`.
+- :mod:`protocol.properties`: the safety properties, one registry for both checkers.
 - :mod:`protocol.invariants`: a run-time :class:`Monitor` for any driver.
-- :mod:`protocol.checker`: exhaustive exploration of all interleavings.
+- :mod:`protocol.checker`: exhaustive exploration of all interleavings, :func:`replay`.
+- :mod:`protocol.counterexample`: its reports and traces.
+- :mod:`protocol.rtt`: round-trip estimates for adaptive timeouts.
 - :mod:`protocol.diagram`: Figure 2 drawn from the tables (mermaid / dot).
 """
 
-from protocol.checker import CheckReport, Counterexample, explore
+from protocol.checker import explore, replay
 from protocol.config import ProtocolConfig
+from protocol.counterexample import CheckReport, Counterexample, TraceStep
 from protocol.diagram import render
-from protocol.fsm import HARDENED, PAPER, VARIANTS, Variant
+from protocol.fsm import HARDENED, PAPER, ROBUST, VARIANTS, Variant
 from protocol.invariants import Monitor, Violation
-from protocol.machine import MachineState, ProtocolError, Transition, initial_state, step
+from protocol.machine import (
+    MachineState,
+    ProtocolError,
+    Transition,
+    fault_point,
+    initial_state,
+    step,
+)
 from protocol.messages import (
     Accept,
     Action,
@@ -41,10 +52,15 @@ from protocol.messages import (
     WaypointReached,
     event_kind,
 )
+from protocol.properties import CHECKED, MONITORED, PROPERTIES, Property
 
 __all__ = [
+    "CHECKED",
     "HARDENED",
+    "MONITORED",
     "PAPER",
+    "PROPERTIES",
+    "ROBUST",
     "VARIANTS",
     "Accept",
     "Action",
@@ -61,6 +77,7 @@ __all__ = [
     "Monitor",
     "Note",
     "Offer",
+    "Property",
     "ProtocolConfig",
     "ProtocolError",
     "Received",
@@ -71,13 +88,16 @@ __all__ = [
     "SetWaypoint",
     "StartTimer",
     "TimerFired",
+    "TraceStep",
     "Transition",
     "Variant",
     "Violation",
     "WaypointReached",
     "event_kind",
     "explore",
+    "fault_point",
     "initial_state",
     "render",
+    "replay",
     "step",
 ]

@@ -1,25 +1,30 @@
 """Local half of the exhaustive checker: interned machine states, memoized steps, dead messages.
 
-The global explorer (:mod:`protocol.checker`) works on small ints.  This module
-owns the objects behind them:
+The global explorer (:mod:`protocol.checker`) works on small ints.  This module owns the
+objects behind them:
 
 - local machine states (canonical up to timer-token renumbering),
 - in-flight items ``(dst, message)`` and the driver events that deliver them,
-- a memo of :func:`protocol.machine.step` per ``(local state, event)``: the step
-  is pure, so every global state that contains the same machine reuses it,
-- *dead* items: an item whose delivery is a no-op (same state, nothing sent) in
-  the receiver's current local state AND in every local state the receiver can
-  still reach, under any event of a finite universe that contains every event
-  the model can produce.  Delivering, losing or duplicating a dead item changes
-  nothing, so the explorer drops it at once; this is sound for every property it
-  checks and it collapses the states that differ only in stale messages.
+- a memo of :func:`protocol.machine.step` per ``(local state, event)``, with the step
+  properties of :mod:`protocol.properties` it breaks: the step is pure, so every global
+  state that contains the same machine reuses it,
+- *dead* items: an item whose delivery is a no-op (same state, nothing sent) in the
+  receiver's current local state AND in every local state the receiver can still reach,
+  under any event of a finite universe that contains every event the model can produce.
+  Delivering, losing or duplicating a dead item changes nothing, so the explorer drops it
+  at once; this is sound for every property it checks (a state property that holds with
+  the item in flight also holds once the item has been delivered, which changes
+  nothing) and it collapses the states that differ only in stale messages,
+- renamings of vehicle ids (states, items), for the symmetry reduction.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, replace
+
 from protocol.config import ProtocolConfig
-from protocol.fsm import REQUESTER, Variant
-from protocol.machine import MachineState, ProtocolError, step
+from protocol.fsm import Variant
+from protocol.machine import MachineState, ProtocolError, fault_point, step
 from protocol.messages import (
     EPISODE_STRIDE,
     Accept,
@@ -37,17 +42,78 @@ from protocol.messages import (
     TimerFired,
     WaypointReached,
 )
+from protocol.properties import heading, step_findings
 
-__all__ = ["J_DRIFT", "J_IJ", "J_JI", "LocalSpace", "point_of"]
+__all__ = ["J_DRIFT", "J_IJ", "J_JI", "POINTS", "LocalSpace", "Model", "point_of"]
 
 J_JI = 1.0  # every helper's line 2 of eq. (5) ...
 J_IJ = {1: 0.5, 2: 1.5}  # ... and the requester's line 1 when i's move is better / worse
 J_DRIFT = 0.25  # a refreshed J_ji below the offered J_ij = 0.5: the helper rejects
+#: Which point each request names: each vehicle its own, requesters 0 and 1 one point,
+#: or what the simulator's driver passes (:func:`protocol.machine.fault_point`).
+POINTS = ("distinct", "shared", "driver")
 
 
 def point_of(vehicle: int) -> tuple[float, float]:
-    """The p* vehicle ``vehicle`` asks for when it fails (values never matter)."""
+    """The centroid vehicle ``vehicle`` asks for in the model (values never matter)."""
     return (0.5, 0.5) if vehicle == 0 else (round(0.1 * vehicle, 6), 0.9)
+
+
+@dataclass(frozen=True)
+class Model:
+    """What the checker explores: who may fail, recover, and which point each request names.
+
+    Vehicles ``0 .. requesters-1`` are requesters (each may detect ``faults`` failures and
+    ``recoveries`` recoveries; a tuple gives each requester its own budget),
+    ``requesters .. requesters+helpers-1`` helpers (with their own ``helper_faults`` /
+    ``helper_recoveries``); every vehicle may open ``episodes`` (per requester if a tuple;
+    a helper the largest)
+    episodes and re-send ``polls`` messages to a helper it is held by.
+    """
+
+    requesters: int = 1
+    helpers: int = 2
+    faults: int | tuple[int, ...] = 1
+    recoveries: int | tuple[int, ...] = 0
+    helper_faults: int = 0
+    helper_recoveries: int = 0
+    episodes: int | tuple[int, ...] = 2
+    polls: int = 1
+    points: str = "driver"
+    drift: bool = True
+    fleet_episodes: int | None = None  # episodes all vehicles together may open
+
+    @property
+    def n(self) -> int:
+        return self.requesters + self.helpers
+
+    def _of(self, budget: int | tuple[int, ...], v: int, helper: int) -> int:
+        if v >= self.requesters:
+            return helper
+        return budget[v] if isinstance(budget, tuple) else budget
+
+    def fault_budget(self, v: int) -> int:
+        return self._of(self.faults, v, self.helper_faults)
+
+    def recovery_budget(self, v: int) -> int:
+        return self._of(self.recoveries, v, self.helper_recoveries)
+
+    def episode_budget(self, v: int) -> int:
+        most = max(self.episodes) if isinstance(self.episodes, tuple) else self.episodes
+        return self._of(self.episodes, v, most)
+
+    def budgets(self, v: int) -> tuple[int, int, int]:
+        """(faults, recoveries, episodes) of vehicle ``v``: equal budgets, interchangeable."""
+        return self.fault_budget(v), self.recovery_budget(v), self.episode_budget(v)
+
+    def may_fail(self, v: int) -> bool:
+        return self.fault_budget(v) > 0
+
+    def own_point(self, v: int) -> tuple[float, float]:
+        """The point vehicle ``v``'s own centroid stands for."""
+        if self.points == "shared" and v == 1:
+            return point_of(0)
+        return point_of(v)
 
 
 def canonical(s: MachineState) -> MachineState:
@@ -56,9 +122,7 @@ def canonical(s: MachineState) -> MachineState:
     if s.timer_seq == len(toks) and toks == list(range(1, len(toks) + 1)):
         return s
     rank = {t: r + 1 for r, t in enumerate(toks)}
-    fields = {n: getattr(s, n) for n in MachineState.__slots__}
-    fields.update(timers=tuple((n, rank[t]) for n, t in s.timers), timer_seq=len(toks))
-    return MachineState(**fields)
+    return replace(s, timers=tuple((n, rank[t]) for n, t in s.timers), timer_seq=len(toks))
 
 
 class LocalSpace:
@@ -66,28 +130,19 @@ class LocalSpace:
 
     NOOP_FLAG = "unhandled_event"
 
-    def __init__(
-        self,
-        variant: Variant,
-        config: ProtocolConfig,
-        vehicles: int,
-        requesters: tuple[int, ...],
-        max_episodes: int,
-        drift: bool,
-    ) -> None:
-        self.var, self.cfg, self.n = variant, config, vehicles
-        self.max_episodes, self.drift = max_episodes, drift
+    def __init__(self, variant: Variant, config: ProtocolConfig, model: Model) -> None:
+        self.var, self.cfg, self.model, self.n = variant, config, model, model.n
         self.states: list[MachineState] = []
         self._sid: dict[MachineState, int] = {}
-        # per local state: waiting without its timer armed, heading (peer, episode, p*),
-        # timer events [(name, eid)], open requester episode
-        self.unarmed: list[bool] = []
-        self.heading: list[tuple | None] = []
+        # per local state: timer events [(name, eid)] the model lets fire, the fault
+        # event it would detect, its heading (or None), whether it is faulty
         self.timers: list[tuple[tuple[str, int], ...]] = []
+        self.fault: list[int] = []
+        self.heading: list[tuple | None] = []
+        self.faulty: list[bool] = []
         self.items: list[tuple[int, Message]] = []
         self._iid: dict[tuple[int, Message], int] = {}
         self.deliveries: list[tuple[tuple[int, int], ...]] = []  # per item: (outcome, eid)
-        self.outside: list[bool] = []
         self.item_dst: list[int] = []
         self.events: list[Event] = []
         self._eid: dict[Event, int] = {}
@@ -95,14 +150,13 @@ class LocalSpace:
         self.transitions: dict[tuple[int, int], tuple[tuple[str, str, str], ...]] = {}
         self._succ: dict[int, frozenset[int]] = {}
         self.dead_memo: dict[tuple[int, int], bool] = {}
-        self._universe = self._build_universe(requesters)
-        self.fault_eid = [self.eid(FaultDetected(point_of(v))) for v in range(vehicles)]
+        self._fault_ok: dict[int, bool] = {}
+        self._universe_set: set[tuple[int, Message]] = set()
+        self._universe = self._build_universe()
         self.recover_eid = self.eid(RecoveryDetected())
         self.reached_eid = self.eid(WaypointReached())
-
-    def budget(self, vehicle: int) -> int:
-        """Episodes ``vehicle`` may open: the requester ``max_episodes``, a failed helper one."""
-        return self.max_episodes if vehicle == 0 else 1
+        self._ren_state: dict[tuple[int, ...], list[int]] = {}  # perm -> [renamed id or -1]
+        self._ren_item: dict[tuple[int, ...], list[int]] = {}
 
     # ---- interning
 
@@ -115,34 +169,46 @@ class LocalSpace:
 
     def sid(self, s: MachineState) -> int:
         s = canonical(s)
+        if s.polls > self.model.polls:
+            # only "budget spent" matters to the model (it disables the poll timer), and
+            # the machine's behaviour does not read the count: saturate it
+            s = replace(s, polls=self.model.polls)
         k = self._sid.get(s)
         if k is None:
             k = self._sid[s] = len(self.states)
             self.states.append(s)
-            timer = self.var.waiting.get(s.role_state)
-            self.unarmed.append(timer is not None and timer not in dict(s.timers))
-            moving = s.role_state == "MovingToWaypoint"
-            self.heading.append((s.peer, s.episode, s.p_star) if moving else None)
+            h = heading(s)
+            self.heading.append(h)
+            self.faulty.append(s.faulty)
+            budget = self.model.episode_budget(s.vehicle)
             self.timers.append(
                 tuple(
                     (name, self.eid(TimerFired(name, tok)))
                     for name, tok in s.timers
-                    if name != "rerequest" or s.episode_counter < self.budget(s.vehicle)
+                    if (name != "rerequest" or s.episode_counter < budget)
+                    and (name != "poll" or s.polls < self.model.polls)
                 )
             )
+            self.fault.append(self.eid(FaultDetected(self._fault_point(s, h))))
         return k
+
+    def _fault_point(self, s: MachineState, h: tuple | None) -> tuple[float, float]:
+        own = self.model.own_point(s.vehicle)
+        if self.model.points != "driver":
+            return own
+        return fault_point(self.var, own, None if h is None else h[2])
 
     def iid(self, dst: int, m: Message) -> int:
         key = (dst, m)
         k = self._iid.get(key)
         if k is None:
+            if key not in self._universe_set:
+                # the dead-item closure ranges over the universe: nothing may leave it
+                raise RuntimeError(f"{key} lies outside the checker's universe")
             k = self._iid[key] = len(self.items)
             self.items.append(key)
             self.item_dst.append(dst)
             self.deliveries.append(self._delivery_events(m))
-            # only messages of the model's universe may enter the global network:
-            # the dead-item closure ranges over that universe
-            self.outside.append(key not in self._universe_set)
         return k
 
     def _delivery_events(self, m: Message) -> tuple[tuple[int, int], ...]:
@@ -150,21 +216,25 @@ class LocalSpace:
             return ((0, self.eid(Received(m, J_JI))),)
         if isinstance(m, Response):
             return tuple((o, self.eid(Received(m, c))) for o, c in J_IJ.items())
-        if isinstance(m, Offer) and self.drift:
+        if isinstance(m, Offer) and self.model.drift:
             return ((0, self.eid(Received(m))), (3, self.eid(Received(m, J_DRIFT))))
         return ((0, self.eid(Received(m))),)
 
-    def _build_universe(self, requesters: tuple[int, ...]) -> dict[int, tuple[int, ...]]:
+    def _build_universe(self) -> dict[int, tuple[int, ...]]:
         """Every delivery event any vehicle can get, per receiver (a superset)."""
+        model = self.model
         vs = range(self.n)
-        eps = [r * EPISODE_STRIDE + c for r in requesters for c in range(1, self.budget(r) + 1)]
-        self._universe_set: set[tuple[int, Message]] = set()
-        for r in requesters:
-            for c in range(1, self.budget(r) + 1):
-                for d in vs:
-                    if d != r:
-                        req = Request(r, point_of(r), r * EPISODE_STRIDE + c)
-                        self._universe_set.add((d, req))
+        askers = [v for v in vs if model.may_fail(v)]
+        eps = [
+            r * EPISODE_STRIDE + c for r in askers for c in range(1, model.episode_budget(r) + 1)
+        ]
+        points = {point_of(v) for v in vs}
+        for r in askers:
+            for c in range(1, model.episode_budget(r) + 1):
+                for p in points:
+                    for d in vs:
+                        if d != r:
+                            self._universe_set.add((d, Request(r, p, r * EPISODE_STRIDE + c)))
         for s in vs:
             for d in vs:
                 if s == d:
@@ -196,55 +266,47 @@ class LocalSpace:
             self.memo[key] = out
             return out
         sends: list[int] = []
-        flags: list[str] = []
-        is_open = self.var.roles.get(s.role_state) == REQUESTER and s.role_state != "Waiting"
         for a in actions:
-            if not isinstance(a, Send):
-                continue
-            m = a.message
-            if isinstance(m, Request):
-                sends += [self.iid(v, m) for v in range(self.n) if v != m.src]
-                if is_open:
-                    flags.append("two_open_episodes")
-                continue
-            sends.append(self.iid(m.dst, m))
-            if isinstance(m, Accept):
-                got = event.message if isinstance(event, Received) else None
-                if not (
-                    isinstance(got, Offer)
-                    and (got.src, got.dst, got.episode) == (m.dst, m.src, m.episode)
-                ):
-                    flags.append("accept_without_offer")
-        if (
-            self.var.uses_episodes
-            and transitions
-            and isinstance(event, Received)
-            and self._closed_for(s, event.message)
-        ):
-            flags.append("closed_episode_effect")
-        out = (self.sid(s2), tuple(sends), tuple(flags))
+            if isinstance(a, Send):
+                m = a.message
+                if isinstance(m, Request):
+                    sends += [self.iid(v, m) for v in range(self.n) if v != m.src]
+                else:
+                    sends.append(self.iid(m.dst, m))
+        found = step_findings(self.var, s.vehicle, s, event, actions, transitions)
+        out = (self.sid(s2), tuple(sends), tuple(f.property for f in found))
         self.memo[key] = out
         self.transitions[key] = tuple((t.from_state, t.to_state, t.trigger) for t in transitions)
         return out
 
-    def _closed_for(self, s: MachineState, m: Message) -> bool:
-        """Whether receiver ``s`` has closed the episode of ``m``, by its own knowledge."""
-        if self.var.roles.get(s.role_state) == REQUESTER:
-            return not isinstance(m, Request) and m.episode != s.episode
-        seen = dict(s.last_episodes).get(m.src, -1)
-        if isinstance(m, Request):
-            return m.episode <= seen
-        return m.episode <= seen and not (m.src == s.peer and m.episode == s.episode)
+    def fault_ok(self, k: int) -> bool:
+        """Whether the model lets local state ``k`` detect its failure now: within the
+        episode budget, or when the detection opens no episode (a held ``robust``
+        vehicle waits for its helper's release instead)."""
+        s = self.states[k]
+        if s.episode_counter < self.model.episode_budget(s.vehicle):
+            return True
+        ok = self._fault_ok.get(k)
+        if ok is None:
+            # a probe: the step's messages would lie outside the universe, intern nothing
+            try:
+                s2 = step(s, self.events[self.fault[k]], self.cfg, self.var)[0]
+                ok = s2.episode_counter == s.episode_counter
+            except ProtocolError:
+                ok = True  # reported as unhandled_event when taken
+            self._fault_ok[k] = ok
+        return ok
 
     def local_events(self, k: int) -> list[int]:
         """Every event local state ``k`` may see: its universe, timers and environment."""
         s = self.states[k]
         evs = list(self._universe[s.vehicle])
         evs += [e for _, e in self.timers[k]]
-        if not s.faulty and s.episode_counter == 0:
-            evs.append(self.fault_eid[s.vehicle])
-        if s.faulty:
-            evs.append(self.recover_eid)
+        if self.model.may_fail(s.vehicle):
+            if s.faulty:
+                evs.append(self.recover_eid)
+            elif self.fault_ok(k):
+                evs.append(self.fault[k])
         if s.role_state == "MovingToWaypoint":
             evs.append(self.reached_eid)
         return evs
@@ -289,3 +351,85 @@ class LocalSpace:
                 self.dead_memo[(c, item)] = True
         self.dead_memo[key] = result
         return result
+
+    # ---- renaming (symmetry)
+
+    def state_table(self, perm: tuple[int, ...]) -> list[int]:
+        """Renamed ids of the local states under ``perm`` (-1: not computed yet)."""
+        table = self._ren_state.get(perm)
+        if table is None:
+            table = self._ren_state[perm] = []
+        return table
+
+    def rename_state(self, perm: tuple[int, ...], k: int) -> int:
+        """Local state ``k`` with every vehicle id ``v`` replaced by ``perm[v]``."""
+        table = self.state_table(perm)
+        if k >= len(table):
+            table.extend([-1] * (k + 1 - len(table)))
+        out = table[k]
+        if out < 0:
+            out = self.sid(_rename_state(self.states[k], perm, self.model))
+            table = self._ren_state[perm]
+            if k >= len(table):
+                table.extend([-1] * (k + 1 - len(table)))
+            table[k] = out
+        return out
+
+    def rename_item(self, perm: tuple[int, ...], it: int) -> int:
+        """In-flight item ``it`` with every vehicle id ``v`` replaced by ``perm[v]``."""
+        table = self._ren_item.get(perm)
+        if table is None:
+            table = self._ren_item[perm] = []
+        if it >= len(table):
+            table.extend([-1] * (it + 1 - len(table)))
+        out = table[it]
+        if out < 0:
+            dst, m = self.items[it]
+            out = self.iid(perm[dst], _rename_message(m, perm, self.model))
+            table = self._ren_item[perm]
+            if it >= len(table):
+                table.extend([-1] * (it + 1 - len(table)))
+            table[it] = out
+        return out
+
+
+def _ren_ep(e: int | None, perm: tuple[int, ...]) -> int | None:
+    if e is None:
+        return None
+    owner, count = divmod(e, EPISODE_STRIDE)
+    return perm[owner] * EPISODE_STRIDE + count
+
+
+def _ren_point(p: tuple[float, float] | None, perm: tuple[int, ...], model: Model):
+    if p is None:
+        return None
+    for v in range(model.n):
+        if point_of(v) == p:
+            # the shared point stands for the pair {0, 1}, which a symmetry maps onto itself
+            return p if (model.points == "shared" and v == 0) else point_of(perm[v])
+    raise ValueError(f"point {p} is not a point of the model")
+
+
+def _rename_message(m: Message, perm: tuple[int, ...], model: Model) -> Message:
+    if isinstance(m, Request):
+        return Request(perm[m.src], _ren_point(m.p_star, perm, model), _ren_ep(m.episode, perm))
+    return replace(m, src=perm[m.src], dst=perm[m.dst], episode=_ren_ep(m.episode, perm))
+
+
+def _rename_state(s: MachineState, perm: tuple[int, ...], model: Model) -> MachineState:
+    def v(x):
+        return None if x is None else perm[x]
+
+    return replace(
+        s,
+        vehicle=perm[s.vehicle],
+        episode=_ren_ep(s.episode, perm),
+        p_star=_ren_point(s.p_star, perm, model),
+        peer=v(s.peer),
+        # candidates keep their order: it is the order the Offers go out in
+        candidates=tuple((perm[i], a, b) for i, a, b in s.candidates),
+        responders=tuple(sorted(perm[i] for i in s.responders)),
+        offered_to=v(s.offered_to),
+        served=None if s.served is None else (perm[s.served[0]], _ren_ep(s.served[1], perm)),
+        last_episodes=tuple(sorted((perm[r], _ren_ep(e, perm)) for r, e in s.last_episodes)),
+    )

@@ -1,66 +1,328 @@
 """Exhaustive state-space exploration of the help protocol (seed Section IV).
 
-One requester (vehicle 0) and ``helpers`` healthy vehicles run the SAME
-:func:`protocol.machine.step` the simulator uses.  The explorer enumerates every
-interleaving, breadth first, of:
+``requesters`` vehicles that may fail and ``helpers`` healthy ones run the SAME
+:func:`protocol.machine.step` the simulator uses.  Every vehicle may be requester and
+helper over time: a healthy vehicle fails in whatever helper state it is in (waiting
+for an Offer, for a Confirm, moving to a waypoint), a failed one recovers in whatever
+requester state it is in and may fail again, within per-vehicle budgets of faults,
+recoveries and episodes (:class:`protocol._space.Model`).  The explorer enumerates
+every interleaving, breadth first, of:
 
 - delivery of any in-flight message (the network is a multiset: no order);
 - loss of any in-flight message (``loss=True``) and duplication of one
   (``duplication=True``, at most ``max_duplicates`` per run);
 - the firing of any armed timer, at any point (no timing assumptions at all:
   a timeout may fire before a message that is still "in time");
-- the requester's fault detection (once); optionally its recovery (once), a
-  helper's fault while helping (once), ``WaypointReached`` of a moving helper
-  (when ``config.exit_on_waypoint``);
-- abstract cost outcomes: when helper i's Response arrives, i's move is
-  "better" (``J_ij < J_ji``) or "worse", both explored and then remembered for
-  that (helper, episode); with ``drift=True`` a helper may also find on an Offer
-  that its cost changed since it responded (the Offer is then rejected).
+- fault detection, recovery and ``WaypointReached`` (when ``config.exit_on_waypoint``);
+- abstract cost outcomes: when helper i's Response arrives, i's move is "better"
+  (``J_ij < J_ji``) or "worse"; with ``drift=True`` a helper may also find on an
+  Offer that its cost changed since it responded (the Offer is then rejected).
 
-The requester opens at most ``max_episodes`` episodes (one fault episode and
-one re-request by default) and a failed helper one, which bounds the space.  Because breadth-first
-search reaches every state by a shortest path, every counterexample comes with
-a shortest trace from the initial state; with ``graph=True`` the state graph is
-also built with networkx, traces come from :func:`networkx.shortest_path` and
-the report says whether the graph is acyclic (no livelock).
+The p* a request names is each vehicle's own point, one point shared by requesters 0
+and 1, or exactly what the simulator's driver passes (``points="driver"``: the same
+:func:`protocol.machine.fault_point`).
 
-Safety properties, checked on every state or step reached:
+Reductions: dead in-flight messages are dropped (:mod:`protocol._space`, sound), and
+with ``symmetry=True`` a global state is stored as the least of its images under the
+permutations of interchangeable vehicles (the helpers among themselves, the requesters
+among themselves).  States are interned as small ints and packed into bytes.
 
-``double_assignment``
-    two vehicles head for the p* of the same (requester, episode);
-``double_assignment_across_episodes``
-    two vehicles head for the same p* for different episodes;
-``accept_without_offer``
-    an Accept sent other than in answer to an Offer to that helper, that episode;
-``two_open_episodes``
-    a requester broadcasts a new Request while an episode of it is open;
-``timer_not_armed``
-    a machine in a waiting state without that state's timer armed;
-``closed_episode_effect`` (variants that use episodes)
-    a message of an episode its receiver has closed causes a transition;
-``unhandled_event``
-    a step raised :class:`~protocol.machine.ProtocolError` (a table hole);
-``deadlock``
-    no event enabled (nothing in flight, no timer armed) but a machine waits.
+Because breadth-first search reaches every state by a shortest path, every
+counterexample comes with a shortest trace from the initial state, replayable with
+:func:`replay`.  The properties are those of :mod:`protocol.properties` that the checker
+evaluates (``CHECKED``); a run stopped by ``max_states`` is reported *incomplete*
+(:attr:`CheckReport.complete` false), never as "no violation".
 """
 
 from __future__ import annotations
 
 import itertools
+import time
+from array import array
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
 from types import MappingProxyType
 
 import networkx as nx
 
-from protocol._space import LocalSpace
+from protocol._space import POINTS, LocalSpace, Model
 from protocol.config import ProtocolConfig
-from protocol.fsm import HELPER, VARIANTS, Table, Variant
+from protocol.counterexample import CheckReport, Counterexample, TraceStep, describe, show
+from protocol.fsm import VARIANTS, Table, Variant
 from protocol.machine import initial_state
-from protocol.report import PROPERTIES, STEP_PROPERTIES, CheckReport, Counterexample
-from protocol.report import describe as _describe
-from protocol.report import label as _label
-from protocol.report import show as _show
+from protocol.properties import (
+    CHECKED,
+    PROPERTIES,
+    orphan_candidates,
+    orphan_findings,
+    pair_findings,
+    timer_findings,
+)
 
-__all__ = ["PROPERTIES", "CheckReport", "Counterexample", "explore"]
+__all__ = ["CHECKED", "CheckReport", "Counterexample", "Explorer", "explore", "replay"]
+
+# A successor: (label, machines, net, env, flags as ((vehicle, properties), ...)).
+# label = (what, vehicle or item, outcome); env = faults left per vehicle, recoveries
+# left per vehicle, duplicates left.
+Succ = tuple[tuple, tuple[int, ...], tuple[int, ...], tuple[int, ...], tuple]
+
+
+class Explorer:
+    """The global model: one successor function, one global-state type, the reductions."""
+
+    def __init__(
+        self, var: Variant, cfg: ProtocolConfig, model: Model, loss: bool, dups: int,
+        prune: bool, symmetry: bool,
+    ) -> None:  # fmt: skip
+        self.var, self.cfg, self.model = var, cfg, model
+        self.sp = LocalSpace(var, cfg, model)
+        self.n, self.loss, self.prune = model.n, loss, prune
+        self.exit_on = cfg.exit_on_waypoint
+        self.env0 = (
+            *(model.fault_budget(v) for v in range(self.n)),
+            *(model.recovery_budget(v) for v in range(self.n)),
+            dups,
+        )
+        self.budget = tuple(model.episode_budget(v) for v in range(self.n))
+        self.perms = self._perms() if symmetry else [tuple(range(self.n))]
+        self._facts: dict[tuple[int, ...], tuple[list, list]] = {}
+        self._heads: dict[tuple[int, ...], tuple[tuple[int, ...], tuple]] = {}
+        # the local steps the exploration itself took (the dead-message closure takes
+        # others): their transitions are the coverage report
+        self.taken: set[tuple[int, int]] | None = set()
+
+    def _perms(self) -> list[tuple[int, ...]]:
+        """Permutations of interchangeable vehicles (identity first).
+
+        Vehicles are interchangeable when they play the same part: helpers among
+        themselves, requesters with equal budgets among themselves (in the ``shared``
+        point mode the pair {0, 1} only with each other).
+        """
+        m = self.model
+        groups: dict[tuple, list[int]] = {}
+        for v in range(m.n):
+            part = (
+                "helper"
+                if v >= m.requesters
+                else ("pair" if m.points == "shared" and v < 2 else "requester")
+            )
+            groups.setdefault((part, m.budgets(v)), []).append(v)
+        blocks = list(groups.values())
+        out = []
+        for parts in itertools.product(*(itertools.permutations(b) for b in blocks)):
+            perm = list(range(m.n))
+            for block, image in zip(blocks, parts, strict=True):
+                for a, b in zip(block, image, strict=True):
+                    perm[a] = b
+            out.append(tuple(perm))
+        out.sort(key=lambda p: p != tuple(range(m.n)))
+        return out
+
+    def close(self) -> None:
+        """Intern every item of the universe and every local state any vehicle can reach
+        under any event (and their renamings), in a fixed order.
+
+        Both searches start from this, so they number local states and items alike, store
+        the same canonical states in the same order and report the same traces.
+        """
+        sp = self.sp
+        for dst, m in sorted(sp._universe_set, key=repr):
+            sp.iid(dst, m)
+        done = 0
+        self.initial()
+        while True:
+            n_local = len(sp.states)
+            for k in range(done, n_local):
+                sp.successors(k)
+                for perm in self.perms[1:]:
+                    sp.rename_state(perm, k)
+            for perm in self.perms[1:]:
+                for it in range(len(sp.items)):
+                    sp.rename_item(perm, it)
+            if len(sp.states) == n_local:
+                break
+            done = n_local
+
+    # ---- global states
+
+    def initial(self) -> tuple[tuple[int, ...], tuple[int, ...], tuple[int, ...]]:
+        machines = tuple(self.sp.sid(initial_state(v, self.cfg)) for v in range(self.n))
+        return machines, (), self.env0
+
+    def encode(self, machines, net, env) -> bytes:
+        """The stored form: the least image under the symmetries, packed as bytes.
+
+        Images are compared machines first, then budgets, then messages, so the
+        messages of an image are renamed only when its machines tie with the best.
+        """
+        if len(self.perms) == 1:
+            return array("I", (*machines, *env, *net)).tobytes()
+        head_key = (*machines, *env)
+        hit = self._heads.get(head_key)
+        if hit is None:
+            hit = self._heads[head_key] = self._least_head(machines, env)
+        best, best_perms = hit
+        sp = self.sp
+        if len(best_perms) == 1:
+            perm = best_perms[0]
+            if perm is self.perms[0]:
+                return array("I", (*best, *net)).tobytes()
+            return array("I", (*best, *sorted(sp.rename_item(perm, i) for i in net))).tobytes()
+        tail = min(
+            tuple(sorted(net if perm is self.perms[0] else (sp.rename_item(perm, i) for i in net)))
+            for perm in best_perms
+        )
+        return array("I", (*best, *tail)).tobytes()
+
+    def _least_head(self, machines, env):
+        """The least renamed (machines, budgets) and the permutations that give it."""
+        n, sp = self.n, self.sp
+        best = (*machines, *env)
+        best_perms = [self.perms[0]]
+        for perm in self.perms[1:]:
+            ms = [0] * n
+            fl = [0] * n
+            rc = [0] * n
+            for v in range(n):
+                w = perm[v]
+                ms[w] = sp.rename_state(perm, machines[v])
+                fl[w], rc[w] = env[v], env[n + v]
+            head = (*ms, *fl, *rc, env[-1])
+            if head < best:
+                best, best_perms = head, [perm]
+            elif head == best:
+                best_perms.append(perm)
+        return best, tuple(best_perms)
+
+    def decode(self, key: bytes):
+        flat = array("I", key).tolist()
+        n = self.n
+        return tuple(flat[:n]), tuple(flat[3 * n + 1 :]), tuple(flat[n : 3 * n + 1])
+
+    # ---- one step of one machine
+
+    def _apply(self, machines, v: int, e: int, net: tuple[int, ...]):
+        """Step machine ``v`` on event ``e``: new machines, new net, step flags."""
+        sp = self.sp
+        k = machines[v]
+        r = sp.memo.get((k, e))
+        if r is None:
+            r = sp.run(k, e)
+        if self.taken is not None:
+            self.taken.add((k, e))
+        k2, sends, flags = r
+        if k2 != k:
+            machines = (*machines[:v], k2, *machines[v + 1 :])
+            if self.prune and net:
+                # dead is monotone along a machine's run: only its own inbox can die now
+                dm, dst = sp.dead_memo, sp.item_dst
+                keep = []
+                for it in net:
+                    if dst[it] == v:
+                        d = dm.get((k2, it))
+                        if d is None:
+                            d = sp.dead(k2, it)
+                        if d:
+                            continue
+                    keep.append(it)
+                if len(keep) != len(net):
+                    net = tuple(keep)
+        if sends:
+            if self.prune:
+                dm, dst = sp.dead_memo, sp.item_dst
+                alive = []
+                for it in sends:
+                    kd = machines[dst[it]]
+                    d = dm.get((kd, it))
+                    if d is None:
+                        d = sp.dead(kd, it)
+                    if not d:
+                        alive.append(it)
+                sends = alive
+            if sends:
+                net = tuple(sorted((*net, *sends)))
+        return machines, net, flags
+
+    def successors(self, machines, net, env) -> Iterator[Succ]:
+        """Every event enabled in a global state, with the state it leads to."""
+        sp, n = self.sp, self.n
+        last = -1
+        for pos, it in enumerate(net):
+            if it == last:
+                continue  # identical copies give identical successors
+            last = it
+            rest = net[:pos] + net[pos + 1 :]
+            if self.loss:
+                yield ("lose", it, 0), machines, rest, env, ()
+            if env[-1]:
+                yield (
+                    ("dup", it, 0),
+                    machines,
+                    tuple(sorted((*net, it))),
+                    (*env[:-1], env[-1] - 1),
+                    (),
+                )
+            dst = sp.item_dst[it]
+            for outcome, e in sp.deliveries[it]:
+                ms2, net2, fl = self._apply(machines, dst, e, rest)
+                yield ("deliver", it, outcome), ms2, net2, env, ((dst, fl),) if fl else ()
+        cap = self.model.fleet_episodes
+        room = cap is None or sum(sp.states[k].episode_counter for k in machines) < cap
+        for v, k in enumerate(machines):
+            for name, e in sp.timers[k]:
+                if name == "rerequest" and not room:
+                    continue  # the fleet's episode budget is spent
+                ms2, net2, fl = self._apply(machines, v, e, net)
+                yield ("timer", v, name), ms2, net2, env, ((v, fl),) if fl else ()
+            if sp.faulty[k]:
+                if env[n + v]:
+                    ms2, net2, fl = self._apply(machines, v, sp.recover_eid, net)
+                    env2 = (*env[: n + v], env[n + v] - 1, *env[n + v + 1 :])
+                    yield ("recover", v, 0), ms2, net2, env2, ((v, fl),) if fl else ()
+            elif env[v] and room and sp.fault_ok(k):
+                ms2, net2, fl = self._apply(machines, v, sp.fault[k], net)
+                env2 = (*env[:v], env[v] - 1, *env[v + 1 :])
+                yield ("fault", v, 0), ms2, net2, env2, ((v, fl),) if fl else ()
+            if self.exit_on and sp.heading[k] is not None:
+                ms2, net2, fl = self._apply(machines, v, sp.reached_eid, net)
+                yield ("reached", v, 0), ms2, net2, env, ((v, fl),) if fl else ()
+
+    # ---- state properties (protocol.properties, evaluated on the interned states)
+
+    def state_findings(self, machines, net) -> list:
+        facts = self._facts.get(machines)
+        if facts is None:
+            states = [self.sp.states[k] for k in machines]
+            heads = [(v, h) for v, k in enumerate(machines) if (h := self.sp.heading[k])]
+            found = timer_findings(self.var, states) + pair_findings(heads)
+            facts = self._facts[machines] = (found, orphan_candidates(states, heads))
+        found, cands = facts
+        if cands:
+            states = [self.sp.states[k] for k in machines]
+            flying = [self.sp.items[i] for i in net]
+            found = found + orphan_findings(self.var, self.cfg, states, cands, flying)
+        return found
+
+    def waiting(self, machines) -> list[int]:
+        return [
+            v for v, k in enumerate(machines) if self.sp.states[k].role_state in self.var.waiting
+        ]
+
+    # ---- printable and replayable forms
+
+    def step_of(self, label: tuple, machines) -> TraceStep:
+        what, x, outcome = label
+        if what in ("lose", "dup", "deliver"):
+            dst, m = self.sp.items[x]
+            return TraceStep(what, dst, m, outcome)
+        if what == "timer":
+            return TraceStep("timer", x, None, 0, outcome)
+        return TraceStep(what, x, None, 0)
+
+    def show_state(self, machines, net) -> tuple[str, ...]:
+        sp = self.sp
+        shown = ", ".join(f"{describe(sp.items[i][1])} to {sp.items[i][0]}" for i in net)
+        return (*(show(sp.states[k]) for k in machines), f"in flight: [{shown}]")
 
 
 def explore(
@@ -71,45 +333,69 @@ def explore(
     max_states: int = 5_000_000,
     table: Table | None = None,
     *,
+    requesters: int = 1,
     config: ProtocolConfig | None = None,
-    max_episodes: int = 2,
+    faults: int | tuple[int, ...] = 1,
+    recoveries: int | tuple[int, ...] = 0,
+    helper_faults: int = 0,
+    helper_recoveries: int = 0,
+    max_episodes: int | tuple[int, ...] | None = None,
+    fleet_episodes: int | None = None,
+    max_polls: int | None = None,
     max_duplicates: int = 1,
+    points: str = "driver",
     drift: bool = True,
-    recovery: bool = False,
-    helper_faults: bool = False,
+    symmetry: bool = True,
     prune: bool = True,
     graph: bool = False,
+    progress: Callable[[int, int, float], None] | None = None,
+    engine: str = "compiled",
 ) -> CheckReport:
-    """Explore every interleaving of one requester and ``helpers`` helpers.
+    """Explore every interleaving of ``requesters`` requesters and ``helpers`` helpers.
 
     Parameters
     ----------
     variant
-        ``"paper"`` or ``"hardened"``.
-    helpers
-        Number of healthy vehicles (ids 1..helpers); the requester is vehicle 0.
+        ``"paper"``, ``"hardened"`` or ``"robust"``.
+    helpers, requesters
+        Healthy vehicles (ids ``requesters ..``) and vehicles that may fail (ids ``0 ..``).
     loss, duplication
         Let the network drop any message / duplicate one (``max_duplicates`` per run).
     max_states
-        Stop (the report says ``truncated``) after this many global states.
+        Stop after this many global states: the report is then *incomplete*.
     table
         Replace the variant's table (a test plants a bug this way).
     config
         Protocol configuration (timeouts are irrelevant here; ``exit_on_waypoint``
         enables ``WaypointReached``); default ``ProtocolConfig(variant=variant)``.
+    faults, recoveries
+        Failures each requester may detect, recoveries it may detect.
+    helper_faults, helper_recoveries
+        The same for each helper (a helper fails in whatever state it is in).
     max_episodes
-        Episodes a requester may open (its fault episode and re-requests).
+        Episodes each vehicle may open (its fault episodes and re-requests); default 2
+        with one requester (its fault and a re-request), 1 with more (the product of
+        two requesters' re-requests is tens of millions of states).
+    fleet_episodes
+        Episodes all vehicles together may open (``None``: no fleet-wide bound).
+    max_polls
+        Confirms a held vehicle may re-send to its helper (``robust``'s poll timer);
+        default 1 with ``loss`` (a poll is what recovers a lost release), else 0.
+    points
+        ``"distinct"``, ``"shared"`` (requesters 0 and 1 name one point) or ``"driver"``.
     drift
         A helper's cost may have changed between its Response and the Offer.
-    recovery
-        The requester may recover once, at any point.
-    helper_faults
-        One helper may detect its own failure while it is helping (then requests).
+    symmetry
+        Store one state per orbit of interchangeable vehicles.
     prune
         Drop dead in-flight messages (sound; ``False`` gives the raw space).
     graph
-        Also build the networkx state graph (traces by ``nx.shortest_path``, and
-        ``acyclic``); slower, and memory grows with the transitions.
+        Also build the networkx state graph (``acyclic``: no livelock); more memory.
+    progress
+        Called now and then with (states, transitions, seconds).
+    engine
+        ``"compiled"``: the search of :mod:`protocol._kernel` on tables of the local
+        steps; ``"python"``: the same search in Python (the reference; ``graph`` uses it).
 
     Returns
     -------
@@ -117,267 +403,308 @@ def explore(
     """
     if variant not in VARIANTS:
         raise ValueError(f"variant must be one of {sorted(VARIANTS)}, got {variant!r}")
+    if max_polls is None:
+        max_polls = 1 if loss else 0
+    if max_episodes is None:
+        max_episodes = 2 if requesters == 1 else 1
     for name, value, low in (
         ("helpers", helpers, 1),
+        ("requesters", requesters, 1),
         ("max_states", max_states, 1),
-        ("max_episodes", max_episodes, 1),
+        ("helper_faults", helper_faults, 0),
+        ("helper_recoveries", helper_recoveries, 0),
+        ("max_polls", max_polls, 0),
         ("max_duplicates", max_duplicates, 0),
     ):
         if not isinstance(value, int) or isinstance(value, bool) or value < low:
             raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
+    for name, value, low in (
+        ("faults", faults, 0),
+        ("recoveries", recoveries, 0),
+        ("max_episodes", max_episodes, 1),
+    ):
+        values = value if isinstance(value, tuple) else (value,)
+        bad = not values or any(
+            not isinstance(x, int) or isinstance(x, bool) or x < low for x in values
+        )
+        if bad or (isinstance(value, tuple) and len(value) != requesters):
+            raise ValueError(
+                f"{name} must be an int >= {low} or one per requester ({requesters}), got {value!r}"
+            )
+    if points not in POINTS:
+        raise ValueError(f"points must be one of {list(POINTS)}, got {points!r}")
+    if points == "shared" and requesters < 2:
+        raise ValueError(f"points='shared' needs requesters >= 2, got requesters={requesters}")
     cfg = config if config is not None else ProtocolConfig(variant=variant)
     if cfg.variant != variant:
         raise ValueError(f"config.variant={cfg.variant!r} differs from variant={variant!r}")
-    var: Variant = VARIANTS[variant] if table is None else VARIANTS[variant].with_table(table)
-    n = helpers + 1
-    requesters = tuple(range(n)) if helper_faults else (0,)
-    sp = LocalSpace(var, cfg, n, requesters, max_episodes, drift)
-    states, items, deliveries, timers = sp.states, sp.items, sp.deliveries, sp.timers
-    unarmed, heading, run, dead = sp.unarmed, sp.heading, sp.run, sp.dead
-    outside = sp.outside
-    roles, waiting = var.roles, var.waiting
-
-    # global state: (machine ids, sorted in-flight item ids, env)
-    # env = (recoveries left, helper faults left, duplicates left)
-    env0 = (int(recovery), int(helper_faults), max_duplicates if duplication else 0)
-    init = (tuple(sp.sid(initial_state(v, cfg)) for v in range(n)), (), env0)
-    index: dict[tuple, int] = {init: 0}
-    order: list[tuple] = [init]
-    parent: list[int] = [-1]
-    plabel: list[tuple] = [()]
-    edges: list[tuple[int, int]] = []
-    counts: dict[str, int] = {}
-    first: dict[str, tuple[int, str, str]] = {}
-    n_edges = n_final = 0
-    truncated = False
-
-    def flag(prop: str, sid: int, detail: str, step: str = "") -> None:
-        counts[prop] = counts.get(prop, 0) + 1
-        if prop not in first:
-            first[prop] = (sid, detail, step)
-
-    dead_memo = sp.dead_memo
-    # the memo of local steps the exploration itself took (its keys give the coverage)
-    used: dict[tuple[int, int], tuple[int, tuple[int, ...], tuple[str, ...]]] = {}
-    item_dst = sp.item_dst
-
-    def apply(machines: tuple[int, ...], v: int, e: int, net: tuple[int, ...]):
-        """Step machine ``v`` on event ``e``: new machines, new net, flags."""
-        k = machines[v]
-        r = used.get((k, e))
-        if r is None:
-            r = used[(k, e)] = run(k, e)
-        k2, sends, fl = r
-        if k2 == k:
-            ms2 = machines
-        else:
-            ms2 = (*machines[:v], k2, *machines[v + 1 :])
-            if prune and net:
-                # dead is monotone along a machine's run: only its own inbox can die now
-                keep = []
-                for it in net:
-                    if item_dst[it] == v:
-                        d = dead_memo.get((k2, it))
-                        if d is None:
-                            d = dead(k2, it)
-                        if d:
-                            continue
-                    keep.append(it)
-                if len(keep) != len(net):
-                    net = tuple(keep)
-        if sends:
-            if prune:
-                alive = []
-                for it in sends:
-                    kd = ms2[item_dst[it]]
-                    d = dead_memo.get((kd, it))
-                    if d is None:
-                        d = dead(kd, it)
-                    if not d:
-                        alive.append(it)
-                sends = tuple(alive)
-            if sends:
-                for it in sends:
-                    if outside[it]:
-                        raise RuntimeError(f"{items[it]} lies outside the checker's universe")
-                net = tuple(sorted(net + sends))
-        return ms2, net, fl
-
-    exit_on = cfg.exit_on_waypoint
-    head = 0
-    while head < len(order):
-        sid = head
-        machines, net, env = order[head]
-        head += 1
-        recov, hfaults, dups = env
-
-        # ---- state properties
-        moving = []
-        for v, k in enumerate(machines):
-            if unarmed[k]:
-                flag("timer_not_armed", sid, f"vehicle {v} in {states[k].role_state}")
-            if heading[k] is not None:
-                moving.append((v, heading[k]))
-        for a in range(len(moving)):
-            for b in range(a + 1, len(moving)):
-                (va, (pa, ea, xa)), (vb, (pb, eb, xb)) = moving[a], moving[b]
-                if (pa, ea) == (pb, eb):
-                    flag("double_assignment", sid, f"vehicles {va} and {vb} head for e{ea}")
-                elif xa == xb:
-                    flag(
-                        "double_assignment_across_episodes",
-                        sid,
-                        f"vehicles {va} (e{ea}) and {vb} (e{eb}) head for p*={xa}",
-                    )
-
-        # ---- successors: (label, next global state, flags)
-        succ: list[tuple[tuple, tuple, tuple]] = []
-        last = -1
-        for pos, it in enumerate(net):
-            if it == last:
-                continue  # identical copies give identical successors
-            last = it
-            rest = net[:pos] + net[pos + 1 :]
-            if loss:
-                succ.append((("lose", it), (machines, rest, env), ()))
-            if dups:
-                dup = (machines, tuple(sorted((*net, it))), (recov, hfaults, dups - 1))
-                succ.append((("dup", it), dup, ()))
-            dst = items[it][0]
-            for outcome, e in deliveries[it]:
-                ms2, net2, fl = apply(machines, dst, e, rest)
-                succ.append(
-                    (("deliver", it, outcome), (ms2, net2, env), ((dst, fl),) if fl else ())
-                )
-        for v, k in enumerate(machines):
-            for name, e in timers[k]:
-                ms2, net2, fl = apply(machines, v, e, net)
-                succ.append((("timer", v, name), (ms2, net2, env), ((v, fl),) if fl else ()))
-            s = states[k]
-            if v == 0:
-                if not s.faulty and s.episode_counter == 0:
-                    ms2, net2, fl = apply(machines, 0, sp.fault_eid[0], net)
-                    succ.append((("fault", 0), (ms2, net2, env), ((0, fl),) if fl else ()))
-                if recov and s.faulty:
-                    ms2, net2, fl = apply(machines, 0, sp.recover_eid, net)
-                    succ.append(
-                        (("recover", 0), (ms2, net2, (0, hfaults, dups)), ((0, fl),) if fl else ())
-                    )
-            elif hfaults and not s.faulty and roles.get(s.role_state) == HELPER:
-                if s.role_state != "AcceptingRequests":  # "a fault detected while helping"
-                    ms2, net2, fl = apply(machines, v, sp.fault_eid[v], net)
-                    succ.append(
-                        (("fault", v), (ms2, net2, (recov, 0, dups)), ((v, fl),) if fl else ())
-                    )
-            if exit_on and s.role_state == "MovingToWaypoint":
-                ms2, net2, fl = apply(machines, v, sp.reached_eid, net)
-                succ.append((("reached", v), (ms2, net2, env), ((v, fl),) if fl else ()))
-
-        if not succ:
-            n_final += 1
-            stuck = [v for v, k in enumerate(machines) if states[k].role_state in waiting]
-            if stuck:
-                flag("deadlock", sid, f"nothing enabled; vehicles {stuck} wait")
-            continue
-
-        for label, g2, flags in succ:
-            for v, fl in flags:
-                for f in fl:
-                    text = _label(label, items)
-                    flag(f, sid, f"vehicle {v} on {text}", text)
-            n_edges += 1
-            t = index.get(g2)
-            if t is None:
-                if len(order) >= max_states:
-                    truncated = True
-                    continue
-                t = index[g2] = len(order)
-                order.append(g2)
-                parent.append(sid)
-                plabel.append(label)
-            if graph:
-                edges.append((sid, t))
-
-    G = None
-    acyclic = None
-    if graph:
-        G = nx.DiGraph()
-        G.add_nodes_from(range(len(order)))
-        G.add_edges_from(edges)
-        acyclic = nx.is_directed_acyclic_graph(G)
-
-    def trace(target: int) -> tuple[str, ...]:
-        if G is None:
-            path = [target]
-            while path[-1] > 0:
-                path.append(parent[path[-1]])
-            path.reverse()
-        else:
-            path = nx.shortest_path(G, 0, target)
-        out = []
-        for u, w in itertools.pairwise(path):
-            label = plabel[w] if parent[w] == u else _find_label(u, w)
-            out.append(_label(label, items))
-        return tuple(out)
-
-    def _find_label(u: int, w: int) -> tuple:
-        # an edge off the BFS tree: regenerate u's successors and find the one to w
-        machines, net, env = order[u]
-        for pos, it in enumerate(net):
-            rest = net[:pos] + net[pos + 1 :]
-            if loss and index.get((machines, rest, env)) == w:
-                return ("lose", it)
-            if (
-                env[2]
-                and index.get((machines, tuple(sorted((*net, it))), (*env[:2], env[2] - 1))) == w
-            ):
-                return ("dup", it)
-            for outcome, e in deliveries[it]:
-                ms2, net2, _ = apply(machines, items[it][0], e, rest)
-                if index.get((ms2, net2, env)) == w:
-                    return ("deliver", it, outcome)
-        for v, k in enumerate(machines):
-            for name, e in timers[k]:
-                ms2, net2, _ = apply(machines, v, e, net)
-                if index.get((ms2, net2, env)) == w:
-                    return ("timer", v, name)
-        return ("env", u)
-
-    violations = []
-    for prop in PROPERTIES:
-        if prop not in first:
-            continue
-        sid, detail, flagged = first[prop]
-        tr = trace(sid)
-        if prop in STEP_PROPERTIES:
-            tr = (*tr, f"{flagged}   <-- {prop}")
-        machines, net, _ = order[sid]
-        shown = ", ".join(f"{_describe(items[i][1])} to {items[i][0]}" for i in net)
-        end = (*(_show(states[k]) for k in machines), f"in flight: [{shown}]")
-        violations.append(Counterexample(prop, detail, tr, end))
+    var = VARIANTS[variant] if table is None else VARIANTS[variant].with_table(table)
+    if fleet_episodes is not None and (
+        not isinstance(fleet_episodes, int)
+        or isinstance(fleet_episodes, bool)
+        or fleet_episodes < 1
+    ):
+        raise ValueError(f"fleet_episodes must be None or an int >= 1, got {fleet_episodes!r}")
+    model = Model(requesters, helpers, faults, recoveries, helper_faults, helper_recoveries,
+                  max_episodes, max_polls, points, drift, fleet_episodes)  # fmt: skip
+    dups = max_duplicates if duplication else 0
+    ex = Explorer(var, cfg, model, loss, dups, prune, symmetry)
+    if engine not in ("compiled", "python"):
+        raise ValueError(f"engine must be 'compiled' or 'python', got {engine!r}")
+    search = _search_python if (engine == "python" or graph) else _search_compiled
+    ex.close()
+    found = search(ex, max_states, graph, progress)
+    violations = tuple(_counterexample(ex, found, p) for p in PROPERTIES if p in found.first)
     options = {
-        "loss": loss,
-        "duplication": duplication,
-        "max_episodes": max_episodes,
-        "max_duplicates": max_duplicates if duplication else 0,
-        "drift": drift,
-        "recovery": recovery,
-        "helper_faults": helper_faults,
-        "exit_on_waypoint": exit_on,
-        "prune": prune,
-    }
+        "requesters": requesters, "loss": loss, "duplication": duplication,
+        "faults": faults, "recoveries": recoveries, "helper_faults": helper_faults,
+        "helper_recoveries": helper_recoveries, "max_episodes": max_episodes,
+        "fleet_episodes": fleet_episodes, "max_polls": max_polls, "max_duplicates": dups,
+        "points": points, "drift": drift,
+        "exit_on_waypoint": ex.exit_on, "symmetry": symmetry, "prune": prune,
+    }  # fmt: skip
     return CheckReport(
         variant=var.name,
         helpers=helpers,
         options=MappingProxyType(options),
-        states=len(order),
-        transitions=n_edges,
-        final_states=n_final,
-        local_states=len(states),
-        truncated=truncated,
-        violations=tuple(violations),
-        counts=MappingProxyType(dict(sorted(counts.items()))),
-        acyclic=acyclic,
-        covered=frozenset(t for key in used for t in sp.transitions.get(key, ())),
-        graph=G,
+        states=found.states,
+        transitions=found.transitions,
+        final_states=found.final,
+        local_states=len(ex.sp.states),
+        truncated=found.truncated,
+        violations=violations,
+        counts=MappingProxyType(dict(sorted(found.counts.items()))),
+        seconds=found.seconds,
+        acyclic=None if found.graph is None else nx.is_directed_acyclic_graph(found.graph),
+        covered=found.covered,
+        graph=found.graph,
     )
+
+
+@dataclass
+class Found:
+    """What a search returns: sizes, property counts, first states, parent links."""
+
+    states: int
+    transitions: int
+    final: int
+    truncated: bool
+    counts: dict[str, int]
+    first: dict[str, int]  # property -> index of the first state (or the step's source)
+    parent: Sequence[int]
+    key: Callable[[int], bytes]  # stored (canonical) form of state i
+    seconds: float
+    covered: frozenset[tuple[str, str, str]]
+    graph: nx.DiGraph | None = None
+
+
+def _search_python(ex: Explorer, max_states: int, graph: bool, progress) -> Found:
+    """Breadth-first search in Python: the reference the compiled one is held to."""
+    t0 = time.perf_counter()
+    order = [ex.encode(*ex.initial())]
+    index = {order[0]: 0}
+    parent = array("i", [-1])
+    edges: list[tuple[int, int]] = []
+    counts: dict[str, int] = {}
+    first: dict[str, int] = {}
+    n_edges = n_final = 0
+    truncated = False
+    head = 0
+    while head < len(order):
+        sid = head
+        machines, net, env = ex.decode(order[head])
+        head += 1
+        for f in ex.state_findings(machines, net):
+            counts[f.property] = counts.get(f.property, 0) + 1
+            first.setdefault(f.property, sid)
+        n_succ = 0
+        for _, ms2, net2, env2, flags in ex.successors(machines, net, env):
+            n_succ += 1
+            for _, props in flags:
+                for p in props:
+                    counts[p] = counts.get(p, 0) + 1
+                    first.setdefault(p, sid)
+            key = ex.encode(ms2, net2, env2)
+            t = index.get(key)
+            if t is None:
+                if len(order) >= max_states:
+                    truncated = True
+                    continue
+                t = index[key] = len(order)
+                order.append(key)
+                parent.append(sid)
+            if graph:
+                edges.append((sid, t))
+        n_edges += n_succ
+        if not n_succ:
+            n_final += 1
+            if ex.waiting(machines):
+                counts["deadlock"] = counts.get("deadlock", 0) + 1
+                first.setdefault("deadlock", sid)
+        if progress is not None and head % 50_000 == 0:
+            progress(len(order), n_edges, time.perf_counter() - t0)
+    G = None
+    if graph:
+        G = nx.DiGraph()
+        G.add_nodes_from(range(len(order)))
+        G.add_edges_from(edges)
+    covered = frozenset(t for key in ex.taken for t in ex.sp.transitions.get(key, ()))
+    return Found(len(order), n_edges, n_final, truncated, counts, first, parent,
+                 order.__getitem__, time.perf_counter() - t0, covered, G)  # fmt: skip
+
+
+def _search_compiled(ex: Explorer, max_states: int, graph: bool, progress) -> Found:
+    """The same search on tables, compiled (:mod:`protocol._kernel`)."""
+    import numpy as np
+
+    from protocol import _kernel as K
+
+    t0 = time.perf_counter()
+    T = K.tabulate(ex)
+    first_row = array("I", ex.encode(*ex.initial())).tolist()
+    cap = min(max_states, 1 << 16) + 8192
+    store = np.zeros(cap * (len(first_row) + 8), np.uint16)
+    offs = np.zeros(cap + 1, np.int64)
+    parent = np.full(cap, -1, np.int32)
+    table = np.zeros(1 << max(17, (2 * cap - 1).bit_length()), np.int64)
+    store[: len(first_row)] = first_row
+    offs[1] = len(first_row)
+    K.rehash(store, offs, 1, table)
+    state = np.array([0, 1, 0, 0, 0, 0], np.int64)  # head, states, edges, final, trunc, done
+    counts = np.zeros(len(K.PROPS), np.int64)
+    first = np.full(len(K.PROPS), -1, np.int64)
+    used = np.zeros(T.step_k2.shape, np.bool_)  # the local steps the search took
+    fc = -1 if ex.model.fleet_episodes is None else ex.model.fleet_episodes
+    while True:
+        status = K.bfs(
+            T.perms, T.step_k2, T.step_send_start, T.step_send_len, T.send_data, T.step_flags,
+            T.timer_start, T.timer_len, T.timer_eid, T.timer_rerequest, T.fault_eid,
+            T.fault_ok, T.faulty, T.episodes, T.waiting, T.unarmed, T.head_req, T.head_ep,
+            T.head_pt, T.served_h, T.served_ep, T.item_dst, T.item_src, T.item_ep,
+            T.deliv_start, T.deliv_len, T.deliv_eid, T.dead, T.acts, T.ren_state, T.ren_item,
+            T.recover_eid, T.reached_eid, ex.n, ex.loss, ex.exit_on, ex.prune, fc,
+            max_states, 200_000, store, offs, table, parent, state, counts, first, used,
+        )  # fmt: skip
+        if status == K.STATUS_DONE:
+            break
+        if status == K.STATUS_PAUSE:
+            if progress is not None:
+                progress(int(state[1]), int(state[2]), time.perf_counter() - t0)
+            continue
+        if status == K.STATUS_GROW:
+            n_states = int(state[1])
+            filled = int(offs[n_states])
+            if filled + 100_000 > len(store):
+                store = np.concatenate([store, np.zeros(len(store), np.uint16)])
+            if n_states + 8192 > len(parent):
+                grow = len(parent)
+                parent = np.concatenate([parent, np.full(grow, -1, np.int32)])
+                offs = np.concatenate([offs, np.zeros(grow, np.int64)])
+            if 2 * (n_states + 8192) > len(table):
+                table = np.zeros(2 * len(table), np.int64)
+                K.rehash(store, offs, n_states, table)
+            continue
+        if status == K.STATUS_NETFULL:
+            raise RuntimeError(f"more than {K.MAXNET} messages in flight at once")
+        raise RuntimeError(f"the compiled search met a local step it has no table for ({status})")
+    n_states = int(state[1])
+    names = K.PROPS
+    counts_d = {names[i]: int(c) for i, c in enumerate(counts) if c}
+    first_d = {names[i]: int(f) for i, f in enumerate(first) if f >= 0}
+
+    def key(i: int) -> bytes:
+        return array("I", store[offs[i] : offs[i + 1]].tolist()).tobytes()
+
+    ks, es = np.nonzero(used)
+    covered = frozenset(
+        t for k, e in zip(ks.tolist(), es.tolist(), strict=True)
+        for t in ex.sp.transitions.get((k, e), ())
+    )  # fmt: skip
+    return Found(n_states, int(state[2]), int(state[3]), bool(state[4]), counts_d, first_d,
+                 parent[:n_states], key, time.perf_counter() - t0, covered)  # fmt: skip
+
+
+def _path(parent: Sequence[int], target: int) -> list[int]:
+    path = [target]
+    while path[-1] > 0:
+        path.append(int(parent[path[-1]]))
+    return path[::-1]
+
+
+def _counterexample(ex: Explorer, found: Found, prop: str) -> Counterexample:
+    """A shortest trace to where ``prop`` breaks (plus the flagged step), in one naming.
+
+    The stored states are canonical images; the trace follows concrete states instead:
+    from the initial state, at each step the successor whose image is the next state on
+    the path.  The property is checked again on the state reached (or on the flagged
+    step), by :mod:`protocol.properties`.
+    """
+    sid = found.first[prop]
+    machines, net, env = ex.initial()
+    steps: list[TraceStep] = []
+    for w in _path(found.parent, sid)[1:]:
+        want = found.key(w)
+        for lab, ms2, net2, env2, _ in ex.successors(machines, net, env):
+            if ex.encode(ms2, net2, env2) == want:
+                steps.append(ex.step_of(lab, machines))
+                machines, net, env = ms2, net2, env2
+                break
+        else:  # pragma: no cover - the path is made of successors
+            raise RuntimeError(f"no successor of a path state leads to state {w}")
+    end = ex.show_state(machines, net)
+    kind = PROPERTIES[prop].kind
+    if kind == "state":
+        detail = next(f.detail for f in ex.state_findings(machines, net) if f.property == prop)
+        return Counterexample(prop, detail, tuple(steps), end)
+    if kind == "terminal":
+        stuck = ex.waiting(machines)
+        if any(True for _ in ex.successors(machines, net, env)) or not stuck:
+            raise RuntimeError(f"state {sid} is not a deadlock")
+        return Counterexample(prop, f"nothing enabled; vehicles {stuck} wait", tuple(steps), end)
+    for lab, _, _, _, flags in ex.successors(machines, net, env):
+        for v, props in flags:
+            if prop in props:
+                return Counterexample(
+                    prop, f"vehicle {v}", tuple(steps), end, ex.step_of(lab, machines)
+                )
+    raise RuntimeError(f"no step of state {sid} breaks {prop}")
+
+
+def replay(
+    variant: str,
+    steps: tuple[TraceStep, ...],
+    *,
+    config: ProtocolConfig | None = None,
+    **model: object,
+) -> list[tuple[int, str, str]]:
+    """Re-run a trace through :func:`protocol.machine.step`; the violations it shows.
+
+    ``model`` takes the options of :func:`explore` that shape the model (``requesters``,
+    ``helpers``, ``points``, ``drift``, budgets).  Every step must be enabled where it is
+    taken.  Returns ``(step index, property, detail)`` of every state and step
+    violation met along the trace (state properties after each step).
+
+    Raises
+    ------
+    ValueError
+        A step of the trace is not enabled (the protocol changed since it was recorded).
+    """
+    cfg = config if config is not None else ProtocolConfig(variant=variant)
+    names = {"max_episodes": "episodes", "max_polls": "polls"}
+    kw = {names.get(k, k): v for k, v in model.items() if k not in ("loss", "duplication")}
+    model_ = Model(**kw)  # type: ignore[arg-type]
+    ex = Explorer(VARIANTS[variant], cfg, model_, True, len(steps), True, False)
+    machines, net, env = ex.initial()
+    seen: list[tuple[int, str, str]] = []
+    for i, want in enumerate(steps):
+        for lab, ms2, net2, env2, flags in ex.successors(machines, net, env):
+            if lab[0] == "lose" and want.what != "lose":
+                continue
+            if ex.step_of(lab, machines) == want:
+                seen += [(i, p, f"vehicle {v}") for v, props in flags for p in props]
+                machines, net, env = ms2, net2, env2
+                break
+        else:
+            raise ValueError(f"step {i + 1} of the trace is not enabled: {want.format()}")
+        seen += [(i, f.property, f.detail) for f in ex.state_findings(machines, net)]
+    return seen

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 __all__ = ["ProtocolConfig"]
 
@@ -17,6 +17,9 @@ class ProtocolConfig(BaseModel):
     variant
         ``"paper"``: the seed's Figure 2 as written (no episode ids in decisions).
         ``"hardened"``: episode ids, Confirm before moving, releases of late peers.
+        ``"robust"``: ``hardened`` plus a helper held until it releases its requester,
+        requests that name the requester's own centroid, and round-trip timeouts
+        (``docs/protocol.md``, "The robust variant").
     response_timeout
         Requester ``WaitingResponse``: collect Responses this long, then offer.
     reply_timeout
@@ -34,11 +37,20 @@ class ProtocolConfig(BaseModel):
         Leave ``MovingToWaypoint`` on ``WaypointReached`` (the seed's proposed fix).
     rerequest_delay
         Requester back in ``Waiting`` while still faulty re-broadcasts after this.
+    poll_interval
+        ``robust``: a vehicle whose helper has not yet released it re-sends its Confirm
+        this often (the helper answers with a release once it no longer heads there).
+    adaptive_timeouts
+        Set the response, reply, offer and confirm timers from the measured round trip
+        to each peer (SRTT + 4 RTTVAR, :mod:`protocol.rtt`), the fixed values above being
+        the initial guesses.  ``None``: on for ``robust``, off for the others.
+    rto_min, rto_max
+        Bounds of an adaptive timeout (seconds).
     """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    variant: Literal["paper", "hardened"] = "paper"
+    variant: Literal["paper", "hardened", "robust"] = "paper"
     response_timeout: float = Field(1.0, gt=0.0, allow_inf_nan=False)
     reply_timeout: float = Field(1.0, gt=0.0, allow_inf_nan=False)
     offer_timeout: float = Field(2.0, gt=0.0, allow_inf_nan=False)
@@ -46,6 +58,23 @@ class ProtocolConfig(BaseModel):
     waypoint_timeout: float = Field(10.0, gt=0.0, allow_inf_nan=False)
     exit_on_waypoint: bool = False
     rerequest_delay: float = Field(2.0, gt=0.0, allow_inf_nan=False)
+    poll_interval: float = Field(2.0, gt=0.0, allow_inf_nan=False)
+    adaptive_timeouts: bool | None = None
+    rto_min: float = Field(0.05, gt=0.0, allow_inf_nan=False)
+    rto_max: float = Field(10.0, gt=0.0, allow_inf_nan=False)
+
+    @model_validator(mode="after")
+    def _bounds(self) -> ProtocolConfig:
+        if self.rto_max < self.rto_min:
+            raise ValueError(f"rto_max={self.rto_max} must be >= rto_min={self.rto_min}")
+        return self
+
+    @property
+    def adaptive(self) -> bool:
+        """Whether the round-trip timeouts are on (``adaptive_timeouts``, variant default)."""
+        if self.adaptive_timeouts is None:
+            return self.variant == "robust"
+        return self.adaptive_timeouts
 
     def timer_delay(self, name: str) -> float:
         """Delay of timer ``name`` (``response``, ``reply``, ``offer`` ... ``rerequest``)."""
@@ -56,6 +85,7 @@ class ProtocolConfig(BaseModel):
             "confirm": self.confirm_timeout,
             "waypoint": self.waypoint_timeout,
             "rerequest": self.rerequest_delay,
+            "poll": self.poll_interval,
         }
         try:
             return delays[name]

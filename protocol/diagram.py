@@ -16,7 +16,7 @@ from typing import Literal
 
 from protocol.fsm import HELPER, IGNORE, REQUESTER, STAY, VARIANTS, Row, Variant
 
-__all__ = ["docs_block", "render", "update_docs"]
+__all__ = ["docs_block", "properties_block", "render", "update_docs"]
 
 _TITLES = {REQUESTER: "Requester j (Figure 2(a))", HELPER: "Helper i (Figure 2(b))"}
 
@@ -82,7 +82,7 @@ def render(variant: str | Variant, fmt: Literal["mermaid", "dot"] = "mermaid") -
     Parameters
     ----------
     variant
-        ``"paper"``, ``"hardened"`` or a :class:`~protocol.fsm.Variant`.
+        ``"paper"``, ``"hardened"``, ``"robust"`` or a :class:`~protocol.fsm.Variant`.
     fmt
         ``"mermaid"`` (a ``flowchart``) or ``"dot"``.
 
@@ -142,14 +142,33 @@ def docs_block(variant: str) -> str:
     return f"{begin}\n```mermaid\n{render(variant, 'mermaid')}```\n{end}"
 
 
+_PROPS_BEGIN, _PROPS_END = "<!-- BEGIN protocol-properties -->", "<!-- END protocol-properties -->"
+
+
+def properties_block() -> str:
+    """The property registry (:mod:`protocol.properties`) as the table in the docs."""
+    from protocol.properties import PROPERTIES
+
+    lines = [_PROPS_BEGIN, "| property | kind | checked by | definition |", "|---|---|---|---|"]
+    for p in PROPERTIES.values():
+        who = " and ".join(w for w, on in (("monitor", p.monitor), ("checker", p.checker)) if on)
+        note = " (variants that use episodes)" if p.episodes_only else ""
+        lines.append(f"| `{p.name}` | {p.kind} | {who} | {p.summary}{note} |")
+    return "\n".join([*lines, _PROPS_END])
+
+
 def update_docs(text: str) -> str:
-    """``text`` with every ``protocol-diagram`` block regenerated from the tables.
+    """``text`` with every ``protocol-diagram`` block and the property table regenerated.
 
     Raises
     ------
     ValueError
-        A variant's markers are missing from ``text``.
+        A variant's markers (or the property table's) are missing from ``text``.
     """
+    pattern = re.compile(re.escape(_PROPS_BEGIN) + r".*?" + re.escape(_PROPS_END), re.DOTALL)
+    if not pattern.search(text):
+        raise ValueError(f"docs text lacks the markers {_PROPS_BEGIN!r} ... {_PROPS_END!r}")
+    text = pattern.sub(lambda _m: properties_block(), text)
     for name in VARIANTS:
         begin, end = _markers(name)
         pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end), re.DOTALL)

@@ -27,6 +27,14 @@ Two variants live side by side:
 - ``HARDENED``: episode ids in every guard, duplicates dropped, late or stale
   peers released with a Decline, and a helper heads for p* only after the
   requester's ``Confirm``, which is sent at most once per episode.
+- ``ROBUST``: ``HARDENED`` for many concurrent requesters.  A requester counts its
+  confirmed helper as assigned until that helper *releases* it (a ``Decline`` sent
+  whenever it stops heading for p*, for whatever reason); meanwhile it opens no new
+  episode, and it re-sends its ``Confirm`` on the ``poll`` timer.  A vehicle that
+  recovers while held tells its helper with a ``Decline``, on which a confirmed helper
+  stops; a helper answers a ``Confirm`` of an episode it no longer serves with a
+  release.  A request names the
+  requester's own centroid, never a waypoint (:func:`protocol.machine.fault_point`).
 """
 
 from __future__ import annotations
@@ -42,6 +50,7 @@ __all__ = [
     "IGNORE",
     "PAPER",
     "REQUESTER",
+    "ROBUST",
     "STAY",
     "VARIANTS",
     "Row",
@@ -104,6 +113,10 @@ class Variant:
     uses_episodes
         Whether the guards may read episode ids (``hardened``); monitors check
         "a message of a closed episode changes nothing" only then.
+    point_rule
+        Which point a failed vehicle asks for: ``"target"`` (what it was heading for,
+        a waypoint included) or ``"goal"`` (the centroid of its own cell, the seed's
+        p*); see :func:`protocol.machine.fault_point`.
     """
 
     name: str
@@ -114,6 +127,7 @@ class Variant:
     initial: str = "AcceptingRequests"
     kinds: tuple[str, ...] = field(default=())
     uses_episodes: bool = False
+    point_rule: str = "target"
 
     def with_table(self, table: Table, name: str | None = None) -> Variant:
         """The same variant with another table (tests plant bugs this way)."""
@@ -126,6 +140,7 @@ class Variant:
             self.initial,
             self.kinds,
             self.uses_episodes,
+            self.point_rule,
         )
 
 
@@ -477,6 +492,151 @@ _HARDENED: dict[tuple[str, str], tuple[Row, ...]] = {
 }
 
 
+# --------------------------------------------------------------------------- robust
+
+# A vehicle still held by its confirmed helper (``served``) learns of the release here,
+# whatever its role; a requester's Confirm of an episode this vehicle no longer serves
+# (the held vehicle's poll) is answered with a release, so a lost release is asked for
+# again, not waited for forever.
+_RELEASED = stay("clear_served", "cancel_poll", when=("from_served",), why="our helper released us")
+_POLL = (stay("poll_served", "arm_poll", when=("has_served",), why="re-send to our helper"),)
+_ANSWER_CONFIRM = stay("decline_sender", why="not serving that episode: release")
+_HOLD = ("has_served",)
+
+
+def _held_fault(*stop: str) -> Row:
+    """A held vehicle that fails again: no new episode until its old helper releases it."""
+    return go(
+        "Waiting",
+        *stop,
+        *_BECOME_REQUESTER,
+        when=_HOLD,
+        why="still held by our helper: no new episode yet",
+    )
+
+
+_ROBUST: dict[tuple[str, str], tuple[Row, ...]] = {
+    **_HARDENED,
+    # ---- helper: release the requester whenever it stops heading for p*
+    ("AcceptingRequests", "Confirm"): (_ANSWER_CONFIRM,),
+    ("AcceptingRequests", "Decline"): (_RELEASED, ignore("late Decline")),
+    ("AcceptingRequests", "FaultDetected"): (
+        _held_fault(),
+        *_HARDENED[("AcceptingRequests", "FaultDetected")],
+    ),
+    ("AcceptingRequests", "timeout:poll"): _POLL,
+    ("WaitingOffer", "Confirm"): (_ANSWER_CONFIRM,),
+    ("WaitingOffer", "Decline"): (
+        _RELEASED,
+        *_HARDENED[("WaitingOffer", "Decline")][:1],
+        ignore("not from the requester served, or another episode"),
+    ),
+    ("WaitingOffer", "FaultDetected"): (
+        _held_fault("cancel_offer", "withdraw"),
+        *_HARDENED[("WaitingOffer", "FaultDetected")],
+    ),
+    ("WaitingOffer", "timeout:poll"): _POLL,
+    ("WaitingConfirm", "Confirm"): (*_HARDENED[("WaitingConfirm", "Confirm")][:1], _ANSWER_CONFIRM),
+    ("WaitingConfirm", "Decline"): (
+        _RELEASED,
+        go(
+            "AcceptingRequests",
+            "cancel_confirm",
+            "withdraw",
+            "forget_peer",
+            when=("serving_sender",),
+            why="revoked or cancelled: confirm the release",
+        ),
+        ignore("another requester or episode"),
+    ),
+    ("WaitingConfirm", "FaultDetected"): (
+        _held_fault("cancel_confirm", "withdraw"),
+        *_HARDENED[("WaitingConfirm", "FaultDetected")],
+    ),
+    ("WaitingConfirm", "timeout:poll"): _POLL,
+    ("MovingToWaypoint", "timeout:waypoint"): (
+        go("AcceptingRequests", "clear_waypoint", "withdraw", "forget_peer", why="done: release"),
+    ),
+    ("MovingToWaypoint", "WaypointReached"): (
+        go(
+            "AcceptingRequests",
+            "cancel_waypoint",
+            "clear_waypoint",
+            "withdraw",
+            "forget_peer",
+            when=("exit_on_waypoint",),
+            why="seed VI.A.2 proposal; release",
+        ),
+        ignore("fixed waiting period (seed VI.A.2)"),
+    ),
+    ("MovingToWaypoint", "Decline"): (
+        _RELEASED,
+        go(
+            "AcceptingRequests",
+            "cancel_waypoint",
+            "clear_waypoint",
+            "withdraw",
+            "forget_peer",
+            when=("serving_sender",),
+            why="the requester cancelled: stop, release",
+        ),
+        ignore("another requester or episode"),
+    ),
+    ("MovingToWaypoint", "Confirm"): (
+        ignore("a poll: still on the way", when=("serving_sender",)),
+        _ANSWER_CONFIRM,
+    ),
+    ("MovingToWaypoint", "FaultDetected"): (
+        _held_fault("cancel_waypoint", "clear_waypoint", "withdraw"),
+        *_HARDENED[("MovingToWaypoint", "FaultDetected")],
+    ),
+    ("MovingToWaypoint", "timeout:poll"): _POLL,
+    # ---- requester: held by its helper until released
+    ("DeclinePending", AUTO): (
+        go(
+            "Waiting",
+            "confirm_sender",
+            "mark_served",
+            "decline_candidates",
+            "close_episode",
+            "arm_poll",
+            why="served: held until the helper releases us",
+        ),
+    ),
+    ("Waiting", "FaultDetected"): (
+        stay("store_p_star", when=_HOLD, why="still held: no new episode yet"),
+        go("SendingRequest", "cancel_rerequest", "store_p_star", why="fresh p*"),
+    ),
+    ("Waiting", "RecoveryDetected"): (
+        go(
+            "AcceptingRequests",
+            "cancel_rerequest",
+            "close_episode",
+            "become_healthy",
+            "cancel_served",
+            "arm_poll",
+            when=_HOLD,
+            why="tell our helper not to come; held until it releases us",
+        ),
+        go("AcceptingRequests", "cancel_rerequest", *_TO_HELPER),
+    ),
+    ("Waiting", "Decline"): (
+        stay(
+            "clear_served",
+            "cancel_poll",
+            "arm_rerequest",
+            when=("from_served",),
+            why="our helper released us",
+        ),
+        ignore("late Decline"),
+    ),
+    ("Waiting", "Confirm"): (_ANSWER_CONFIRM,),
+    ("Waiting", "timeout:poll"): _POLL,
+    ("WaitingResponse", "Confirm"): (_ANSWER_CONFIRM,),
+    ("WaitingReply", "Confirm"): (_ANSWER_CONFIRM,),
+}
+
+
 def _variant(
     name: str,
     table: dict[tuple[str, str], tuple[Row, ...]],
@@ -484,6 +644,7 @@ def _variant(
     waiting: dict[str, str],
     kinds: tuple[str, ...],
     uses_episodes: bool,
+    point_rule: str = "target",
 ) -> Variant:
     roles = {s: REQUESTER for s in _REQUESTER} | {s: HELPER for s in _HELPER + extra_helper}
     return Variant(
@@ -495,6 +656,7 @@ def _variant(
         "AcceptingRequests",
         kinds,
         uses_episodes,
+        point_rule,
     )
 
 
@@ -502,4 +664,15 @@ PAPER = _variant("paper", _PAPER, (), _WAITING, _ENV + _MSGS, False)
 HARDENED = _variant(
     "hardened", _HARDENED, ("WaitingConfirm",), _H_WAITING, (*_ENV, *_MSGS, "Confirm"), True
 )
-VARIANTS: Mapping[str, Variant] = MappingProxyType({"paper": PAPER, "hardened": HARDENED})
+ROBUST = _variant(
+    "robust",
+    _ROBUST,
+    ("WaitingConfirm",),
+    _H_WAITING,
+    (*_ENV, *_MSGS, "Confirm"),
+    True,
+    point_rule="goal",
+)
+VARIANTS: Mapping[str, Variant] = MappingProxyType(
+    {"paper": PAPER, "hardened": HARDENED, "robust": ROBUST}
+)

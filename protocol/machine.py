@@ -47,11 +47,12 @@ __all__ = [
     "MachineState",
     "ProtocolError",
     "Transition",
+    "fault_point",
     "initial_state",
     "step",
 ]
 
-TIMERS = ("response", "reply", "offer", "confirm", "waypoint", "rerequest")
+TIMERS = ("response", "reply", "offer", "confirm", "waypoint", "rerequest", "poll")
 
 
 class ProtocolError(Exception):
@@ -94,13 +95,17 @@ class MachineState:
     offered_to
         Requester: the helper holding the outstanding Offer.
     served
-        ``hardened`` requester: ``(helper, episode)`` it confirmed.
+        ``hardened`` requester: ``(helper, episode)`` it confirmed; ``robust`` keeps it,
+        in either role, until that helper releases it.
     last_episodes
         ``hardened`` helper: ``(requester, highest episode served)`` pairs.
     timers
         ``(name, token)`` of armed timers, sorted by name.
     timer_seq
         Last token handed out.
+    polls
+        ``robust``: Confirms re-sent to the ``served`` helper since it was confirmed
+        (the exhaustive checker bounds them; a simulation does not).
     """
 
     vehicle: int
@@ -118,6 +123,7 @@ class MachineState:
     last_episodes: tuple[tuple[int, int], ...] = ()
     timers: tuple[tuple[str, int], ...] = ()
     timer_seq: int = 0
+    polls: int = 0
 
     @property
     def pending(self) -> tuple[int, ...]:
@@ -148,6 +154,23 @@ def initial_state(vehicle: int, config: ProtocolConfig) -> MachineState:
     if not isinstance(config, ProtocolConfig):
         raise ValueError(f"config must be a ProtocolConfig, got {config!r}")
     return MachineState(vehicle, VARIANTS[config.variant].initial)
+
+
+def fault_point(
+    variant: Variant, goal: tuple[float, float], waypoint: tuple[float, float] | None
+) -> tuple[float, float]:
+    """The p* a vehicle names when it detects its own failure (``FaultDetected.p_star``).
+
+    The seed names the centroid of the requester's own cell (Section IV, ``Request``).
+    ``paper`` and ``hardened`` name what the vehicle was heading for, its waypoint if it
+    was helping (``point_rule = "target"``): a helper that fails on its way then asks
+    for the point of the vehicle it was helping.  ``robust`` names its own centroid
+    (``point_rule = "goal"``).  The simulator's driver and the exhaustive checker both
+    call this function.
+    """
+    if variant.point_rule == "goal" or waypoint is None:
+        return goal
+    return waypoint
 
 
 class _Draft:
@@ -213,6 +236,8 @@ GUARDS: dict[str, Callable[[_Draft], bool]] = {
     "serving_sender": lambda d: d.msg.src == d.peer and d.msg.episode == d.episode,
     "from_served": lambda d: d.served == (d.msg.src, d.msg.episode),
     "fresh_request": _fresh_request,
+    # robust only
+    "has_served": lambda d: d.served is not None,
     "newer_from_peer": lambda d: (
         d.msg.src == d.peer and d.episode is not None and d.msg.episode > d.episode
     ),
@@ -249,8 +274,11 @@ def _add_candidate(d: _Draft) -> None:
     # one entry per helper: a duplicate Response refreshes it (both variants)
     rest = [c for c in d.candidates if c[0] != src]
     rest.append((src, d.msg.j_ji, _need_cost(d, "the requester's J_ij")))
-    # best = largest decrease of eq. (5); ties to the lower id, for determinism
-    d.candidates = tuple(sorted(rest, key=lambda c: (c[2] - c[1], c[0])))
+    # best = largest decrease of eq. (5); ties in arrival order (a stable sort).  Not by
+    # id: exact ties are rare in a simulation, but the exhaustive checker's costs tie
+    # all the time, and a rule that prefers an id breaks the symmetry it relies on
+    # between interchangeable helpers.
+    d.candidates = tuple(sorted(rest, key=lambda c: c[2] - c[1]))
     _note_responder(d)
 
 
@@ -278,7 +306,22 @@ def _remove_candidate(d: _Draft) -> None:
 
 
 def _mark_served(d: _Draft) -> None:
-    d.served = (d.msg.src, d.episode)
+    d.served, d.polls = (d.msg.src, d.episode), 0
+
+
+def _poll_served(d: _Draft) -> None:
+    """Re-send the Confirm to the served helper (a poll: it answers with a release if done)."""
+    if d.served is not None:
+        helper, episode = d.served
+        d.send(Confirm(d.vehicle, helper, episode))
+        d.polls += 1
+
+
+def _cancel_served(d: _Draft) -> None:
+    """Tell the served helper not to come (a recovered vehicle); still held until released."""
+    if d.served is not None:
+        helper, episode = d.served
+        d.send(Decline(d.vehicle, helper, episode))
 
 
 def _serve_request(d: _Draft) -> None:
@@ -346,7 +389,9 @@ EFFECTS: dict[str, Callable[[_Draft], None]] = {
     "remove_candidate": _remove_candidate,
     "confirm_sender": lambda d: d.send(Confirm(d.vehicle, d.msg.src, d.episode)),
     "mark_served": _mark_served,
-    "clear_served": _set(served=None),
+    "clear_served": _set(served=None, polls=0),
+    "poll_served": _poll_served,
+    "cancel_served": _cancel_served,
     "serve_request": _serve_request,
     "note_episode": _note_episode,
     "send_response": lambda d: d.send(Response(d.vehicle, d.peer, d.j_ji, d.episode)),

@@ -48,12 +48,21 @@ __all__ = [
     "StartTimer",
     "TimerFired",
     "WaypointReached",
+    "episode_label",
     "event_kind",
 ]
 
 #: Episode ids are ``requester * EPISODE_STRIDE + counter``: unique per fleet, and
 #: ordered per requester (``hardened`` relies on the order to spot stale messages).
 EPISODE_STRIDE = 1_000_000
+
+
+def episode_label(episode: int | None) -> str:
+    """``e<requester>.<counter>``: an episode id as traces and details print it."""
+    if episode is None:
+        return "e-"
+    owner, count = divmod(episode, EPISODE_STRIDE)
+    return f"e{owner}.{count}"
 
 
 def _check_vehicle(name: str, value: object) -> None:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from protocol.diagram import docs_block, render, update_docs
+from protocol.diagram import docs_block, properties_block, render, update_docs
 from protocol.fsm import IGNORE, VARIANTS
 
 DOCS = Path(__file__).resolve().parents[2] / "docs" / "protocol.md"
@@ -15,12 +15,13 @@ DOCS = Path(__file__).resolve().parents[2] / "docs" / "protocol.md"
 
 def test_docs_show_the_diagrams_of_the_current_tables():
     text = DOCS.read_text()
-    for name in ("paper", "hardened"):
+    for name in VARIANTS:
         assert docs_block(name) in text, f"docs/protocol.md is stale for {name}: regenerate it"
+    assert properties_block() in text, "docs/protocol.md's property table is stale"
     assert update_docs(text) == text
 
 
-@pytest.mark.parametrize("name", ["paper", "hardened"])
+@pytest.mark.parametrize("name", list(VARIANTS))
 @pytest.mark.parametrize("fmt", ["mermaid", "dot"])
 def test_every_row_is_drawn_or_listed(name, fmt):
     text = render(name, fmt)

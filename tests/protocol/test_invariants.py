@@ -1,4 +1,4 @@
-"""The run-time Monitor: each property on hand-made steps, then on timed random runs."""
+"""The run-time Monitor: each property on real machine steps, then on timed random runs."""
 
 from __future__ import annotations
 
@@ -8,118 +8,225 @@ import numpy as np
 import pytest
 
 from protocol.config import ProtocolConfig
+from protocol.fsm import VARIANTS, go
 from protocol.invariants import MONITORED, Monitor
-from protocol.machine import Transition
+from protocol.machine import initial_state, step
 from protocol.messages import (
     Accept,
+    Confirm,
     Decline,
     FaultDetected,
     Offer,
     Received,
+    RecoveryDetected,
     Request,
     Response,
     Send,
-    SetWaypoint,
-    StartTimer,
     TimerFired,
 )
 
 from .timed_driver import simulate
 
-P = (0.5, 0.5)
-FAULT = FaultDetected(P)
+P0, P1 = (0.5, 0.5), (0.1, 0.9)
 
 
-def tr(role, a, b, trigger, episode):
-    return Transition(role, a, b, trigger, episode)
+class Fleet:
+    """Machines stepped by hand, every step fed to a Monitor, messages kept in flight."""
+
+    def __init__(self, variant: str, n: int = 3, table=None, **cfg) -> None:
+        self.cfg = ProtocolConfig(variant=variant, **cfg)
+        self.var = VARIANTS[variant] if table is None else VARIANTS[variant].with_table(table)
+        self.m = [initial_state(v, self.cfg) for v in range(n)]
+        self.mon = Monitor(self.cfg, variant=self.var)
+        self.net: list[tuple[int, object]] = []
+        self.t = 0.0
+        self.found: list[str] = []
+
+    def feed(self, v: int, event) -> list[str]:
+        self.t += 0.1
+        self.m[v], actions, transitions = step(self.m[v], event, self.cfg, self.var)
+        for a in actions:
+            if isinstance(a, Send):
+                msg = a.message
+                dsts = [d for d in range(len(self.m)) if d != msg.src] if isinstance(
+                    msg, Request) else [msg.dst]  # fmt: skip
+                for d in dsts:
+                    self.net.append((d, msg))
+                    self.mon.in_flight(d, msg)
+        new = [x.property for x in self.mon.observe(self.t, v, event, transitions, actions,
+                                                     self.m[v])]  # fmt: skip
+        self.found += new
+        return new
+
+    def deliver(self, dst: int, cls, src: int | None = None, cost=None) -> list[str]:
+        for k, (d, msg) in enumerate(self.net):
+            if d == dst and isinstance(msg, cls) and (src is None or msg.src == src):
+                del self.net[k]
+                return self.feed(dst, Received(msg, cost))
+        raise AssertionError(f"no {cls.__name__} to {dst} in flight: {self.net}")
+
+    def lose(self, dst: int, cls) -> None:
+        for k, (d, msg) in enumerate(self.net):
+            if d == dst and isinstance(msg, cls):
+                del self.net[k]
+                self.found += [x.property for x in self.mon.gone(self.t, d, msg)]
+                return
+        raise AssertionError(f"no {cls.__name__} to {dst} in flight")
+
+    def fire(self, v: int, name: str) -> list[str]:
+        return self.feed(v, TimerFired(name, dict(self.m[v].timers)[name]))
+
+    def elect(self, req: int, helper: int, point=P0, others=()) -> None:
+        """``req`` fails and elects ``helper`` (the others respond worse)."""
+        self.feed(req, FaultDetected(point))
+        for h in (helper, *others):
+            self.deliver(h, Request, src=req, cost=1.0)
+            self.deliver(req, Response, src=h, cost=0.5 if h == helper else 1.5)
+        self.fire(req, "response")
+        self.deliver(helper, Offer, src=req)
+        self.deliver(req, Accept, src=helper)
+        if self.cfg.variant != "paper":
+            self.deliver(helper, Confirm, src=req)
 
 
-def open_episode(mon: Monitor, t: float, episode: int) -> None:
-    mon.observe(
-        t,
-        0,
-        FAULT,
-        [tr("helper", "AcceptingRequests", "SendingRequest", "FaultDetected", None),
-         tr("requester", "SendingRequest", "WaitingResponse", "auto", episode)],
-        [Send(Request(0, P, episode)), StartTimer("response", 1.0, episode)],
-    )  # fmt: skip
+def test_paper_late_accept_is_a_double_assignment_once():
+    f = Fleet("paper")
+    f.feed(0, FaultDetected(P0))
+    for h in (1, 2):
+        f.deliver(h, Request, cost=1.0)
+        f.deliver(0, Response, src=h, cost=0.5)
+    f.fire(0, "response")
+    f.deliver(1, Offer)  # 1 accepts and heads for p*
+    f.fire(0, "reply")  # before 1's Accept arrives
+    assert f.deliver(2, Offer) == ["double_assignment"]
+    # 1's Accept arrives: paper keeps no record of its helper, so 1 is an orphan now, and
+    # so is 2, whose Accept (still on its way) the requester will ignore
+    assert f.deliver(0, Accept, src=1) == ["orphan", "orphan"]
+    assert f.found == ["double_assignment", "orphan", "orphan"]  # once while each lasts
+    assert f.fire(1, "waypoint") == [] and f.fire(2, "waypoint") == []
 
 
-def props(mon: Monitor) -> list[str]:
-    return [v.property for v in mon.violations]
+def test_two_requesters_one_point_is_a_double_point():
+    """The exhaustive checker's hardened trace (run 341 of corridor-swarm), by hand."""
+    f = Fleet("hardened")
+    f.elect(0, 1)  # 1 heads for 0's point
+    f.feed(1, FaultDetected(P0))  # 1 fails on the way and asks for the point it was sent to
+    f.deliver(0, Decline, src=1)  # its withdrawal
+    f.deliver(2, Request, src=1, cost=1.0)
+    f.deliver(1, Response, src=2, cost=0.5)
+    f.fire(0, "rerequest")
+    f.fire(1, "response")
+    f.deliver(2, Offer, src=1)
+    f.deliver(1, Accept, src=2)
+    f.deliver(2, Confirm, src=1)  # 2 heads for P0 for 1
+    f.feed(1, RecoveryDetected())  # 1 forgets 2: an orphan
+    assert f.found == ["orphan"]
+    f.deliver(1, Request, src=0, cost=1.0)
+    f.deliver(0, Response, src=1, cost=0.5)
+    f.fire(0, "response")
+    f.deliver(1, Offer, src=0)
+    f.deliver(0, Accept, src=1)
+    assert f.deliver(1, Confirm, src=0) == ["double_point"]
+
+
+def test_orphan_waits_for_the_messages_in_flight_between_the_two():
+    f = Fleet("robust")
+    f.elect(0, 1)
+    f.feed(0, RecoveryDetected())  # robust: cancels, still counts 1 as assigned
+    assert f.found == []
+    f.deliver(1, Decline, src=0)  # 1 stops and releases 0
+    f.deliver(0, Decline, src=1)
+    assert f.found == [] and f.m[0].served is None and f.m[1].role_state == "AcceptingRequests"
+    # hardened forgets its helper at once: the orphan shows when nothing is in flight
+    g = Fleet("hardened")
+    g.elect(0, 1)
+    assert g.feed(0, RecoveryDetected()) == ["orphan"]
+    # ... and not while a message of the episode between the two is still on its way
+    h = Fleet("hardened")
+    h.feed(0, FaultDetected(P0))
+    h.deliver(1, Request, cost=1.0)
+    h.deliver(0, Response, src=1, cost=0.5)
+    h.lose(2, Request)
+    h.fire(0, "response")
+    h.deliver(1, Offer)
+    h.deliver(0, Accept)  # the Confirm is in flight
+    h.feed(0, RecoveryDetected())
+    assert h.found == []
+    assert h.deliver(1, Confirm) == ["orphan"]
+
+
+def test_a_lost_message_can_start_an_orphan():
+    f = Fleet("paper")
+    f.feed(0, FaultDetected(P0))
+    f.deliver(1, Request, cost=1.0)
+    f.deliver(0, Response, src=1, cost=0.5)
+    f.lose(2, Request)
+    f.fire(0, "response")
+    f.deliver(1, Offer)  # paper: 1 heads for p* at once; its Accept is in flight
+    assert f.found == []
+    f.lose(0, Accept)
+    assert f.found == ["orphan"]  # paper keeps no record of its helper
+
+
+def _planted(variant: str, key, *rows):
+    table = dict(VARIANTS[variant].table)
+    table[key] = rows
+    return table
+
+
+def test_waiting_state_without_its_timer_once_per_stay():
+    bug = _planted("paper", ("SendingRequest", "auto"),
+                   go("WaitingResponse", "open_episode", "broadcast_request"))  # fmt: skip
+    f = Fleet("paper", table=bug)
+    assert f.feed(0, FaultDetected(P0)) == ["timer_not_armed"]
+    f.deliver(1, Request, cost=1.0)
+    assert f.deliver(0, Response, src=1, cost=0.5) == []  # still the same stay
 
 
 def test_second_request_while_an_episode_is_open():
-    mon = Monitor(ProtocolConfig())
-    open_episode(mon, 0.0, 1)
-    assert mon.violations == ()
-    bad = mon.observe(0.2, 0, FAULT, [], [Send(Request(0, P, 2))])
-    assert [v.property for v in bad] == ["one_open_episode"]
-    assert bad[0].episode == 2 and bad[0].t == 0.2
+    bug = _planted("paper", ("WaitingResponse", "FaultDetected"),
+                   go("SendingRequest", "store_p_star"))  # fmt: skip
+    f = Fleet("paper", table=bug)
+    f.feed(0, FaultDetected(P0))
+    assert f.feed(0, FaultDetected(P1)) == ["one_open_episode"]
+    assert f.mon.violations[-1].episode == 2
 
 
-def test_accept_needs_an_offer_to_that_helper_for_that_episode():
-    mon = Monitor(ProtocolConfig())
-    mon.observe(0.0, 0, FAULT, [], [Send(Offer(0, 1, 0.5, 7))])
-    assert mon.observe(0.1, 1, FAULT, [], [Send(Accept(1, 0, 7))]) == ()
-    assert props(mon) == []
-    mon.observe(0.2, 2, FAULT, [], [Send(Accept(2, 0, 7))])  # offer went to 1
-    mon.observe(0.3, 1, FAULT, [], [Send(Accept(1, 0, 8))])  # other episode
-    assert props(mon) == ["accept_without_offer", "accept_without_offer"]
+def test_accept_needs_the_offer_of_that_requester_and_episode():
+    rows = VARIANTS["hardened"].table[("AcceptingRequests", "Request")]
+    bug = _planted("hardened", ("AcceptingRequests", "Request"),
+                   go("SendingResponse", "note_episode", "serve_request", "send_accept",
+                      when=("fresh_request",)), *rows[1:])  # fmt: skip
+    f = Fleet("hardened", table=bug)
+    f.feed(0, FaultDetected(P0))
+    assert f.deliver(1, Request, cost=1.0) == ["accept_without_offer"]
 
 
-def test_two_vehicles_heading_for_one_point():
-    mon = Monitor(ProtocolConfig())
-    mon.observe(0.0, 1, FAULT, [], [SetWaypoint(P, 1, 0)])
-    mon.observe(0.1, 2, FAULT, [], [SetWaypoint(P, 1, 0)])
-    mon.observe(0.2, 3, FAULT, [], [SetWaypoint(P, 2, 0)])
-    assert props(mon) == [
-        "double_assignment",
-        "double_assignment_across_episodes",
-        "double_assignment_across_episodes",
-    ]
+def test_a_closed_episode_message_must_not_move_a_machine():
+    bug = _planted("hardened", ("Waiting", "Response"), go("Waiting", why="planted"))
+    f = Fleet("hardened", table=bug)
+    f.feed(0, FaultDetected(P0))
+    f.deliver(1, Request, cost=1.0)
+    f.fire(0, "response")  # no candidate: episode closed
+    assert f.deliver(0, Response, src=1, cost=0.5) == ["closed_episode_effect"]
+    # paper has no episodes: only counted
+    p = Fleet("paper", table=_planted("paper", ("Waiting", "Response"), go("Waiting")))
+    p.feed(0, FaultDetected(P0))
+    p.deliver(1, Request, cost=1.0)
+    p.fire(0, "response")
+    assert p.deliver(0, Response, src=1, cost=0.5) == []
+    assert p.mon.counters["closed_episode_messages"] == 1
 
 
-def test_waiting_state_without_its_timer():
-    mon = Monitor(ProtocolConfig())
-    into_wo = [tr("helper", "AcceptingRequests", "SendingResponse", "Request", 1),
-               tr("helper", "SendingResponse", "WaitingOffer", "auto", 1)]  # fmt: skip
-    ev = Received(Request(0, P, 1), 1.0)
-    assert mon.observe(0.0, 1, ev, into_wo, [StartTimer("offer", 2.0, 1)]) == ()
-    assert [v.property for v in mon.observe(0.0, 2, ev, into_wo, [])] == ["timer_not_armed"]
-
-
-def test_closed_episode_message_must_not_change_a_hardened_machine():
-    cfg = ProtocolConfig(variant="hardened")
-    mon = Monitor(cfg)
-    open_episode(mon, 0.0, 1)
-    mon.observe(1.0, 0, TimerFired("response", 1),
-                [tr("requester", "WaitingResponse", "Waiting", "timeout:response", 1)],
-                [StartTimer("rerequest", 2.0, 2)])  # fmt: skip
-    late = Received(Response(1, 0, 1.0, 1), 0.5)
-    assert mon.observe(1.5, 0, late, [], [Send(Decline(0, 1, 1))]) == ()
-    bad = mon.observe(1.6, 0, late, [tr("requester", "Waiting", "Waiting", "Response", 1)], [])
-    assert [v.property for v in bad] == ["closed_episode_effect"]
-    assert mon.counters["closed_episode_messages"] == 2
-    # paper has no episodes: the same step is only counted
-    paper = Monitor(ProtocolConfig())
-    open_episode(paper, 0.0, 1)
-    paper.observe(1.0, 0, TimerFired("response", 1),
-                  [tr("requester", "WaitingResponse", "Waiting", "timeout:response", 1)],
-                  [StartTimer("rerequest", 2.0, 2)])  # fmt: skip
-    paper.observe(1.6, 0, late, [tr("requester", "Waiting", "Waiting", "Response", 1)], [])
-    assert props(paper) == [] and paper.counters["closed_episode_messages"] == 1
-
-
-def test_liveness_stay_longer_than_timeout_plus_margin():
-    mon = Monitor(ProtocolConfig(offer_timeout=2.0), margin=0.5)
-    into_wo = [tr("helper", "AcceptingRequests", "SendingResponse", "Request", 1),
-               tr("helper", "SendingResponse", "WaitingOffer", "auto", 1)]  # fmt: skip
-    mon.observe(0.0, 1, Received(Request(0, P, 1), 1.0), into_wo, [StartTimer("offer", 2.0, 1)])
-    assert mon.finish(2.4) == ()
-    late = mon.finish(2.6)
+def test_liveness_uses_the_delay_the_timer_was_started_with():
+    f = Fleet("paper", offer_timeout=2.0, response_timeout=10.0)
+    f.mon.margin = 0.5
+    f.feed(0, FaultDetected(P0))
+    f.deliver(1, Request, cost=1.0)  # 1 in WaitingOffer from t = 0.2
+    assert f.mon.finish(2.6) == ()
+    late = f.mon.finish(2.8)
     assert [(v.property, v.vehicle) for v in late] == [("liveness", 1)]
-    assert mon.finish(9.0) == ()  # reported once per stay
+    assert f.mon.finish(9.0) == ()  # reported once per stay
 
 
 def test_bad_arguments():
@@ -127,7 +234,10 @@ def test_bad_arguments():
         Monitor({"variant": "paper"})  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="margin"):
         Monitor(ProtocolConfig(), margin=-1.0)
-    assert len(MONITORED) == 7
+    mon = Monitor(ProtocolConfig())
+    with pytest.raises(ValueError, match="state must be vehicle 1's"):
+        mon.observe(0.0, 1, RecoveryDetected(), (), (), initial_state(2, ProtocolConfig()))
+    assert "liveness" in MONITORED and "deadlock" not in MONITORED
 
 
 # ---------------------------------------------------------------- timed random runs
@@ -140,9 +250,9 @@ def _runs(variant: str, seeds: range, **kw):
     return [simulate(cfg, np.random.default_rng(s), **(STRESS | kw))[0] for s in seeds]
 
 
-def test_hardened_runs_violate_nothing_and_cover_the_odd_cases():
-    monitors = _runs("hardened", range(40)) + _runs("hardened", range(40, 50), recover_at=3.0)
-    monitors += _runs("hardened", range(50, 60), exit=True, helpers=3)
+def test_robust_runs_violate_nothing_and_cover_the_odd_cases():
+    monitors = _runs("robust", range(40)) + _runs("robust", range(40, 50), recover_at=3.0)
+    monitors += _runs("robust", range(50, 60), exit=True, helpers=3)
     assert [v for m in monitors for v in m.violations] == []
     total = sum((Counter(m.counters) for m in monitors), Counter())
     for key in ("DeclinePending", "timeout:reply", "timeout:offer", "timeout:confirm",
@@ -151,11 +261,21 @@ def test_hardened_runs_violate_nothing_and_cover_the_odd_cases():
         assert total[key] > 0, key
 
 
+def test_hardened_runs_lose_track_of_a_helper_only_on_recovery():
+    assert [v for m in _runs("hardened", range(40)) for v in m.violations] == []
+    # with latency below the timeouts hardened helps, and a recovery forgets the helper
+    runs = _runs("hardened", range(40, 60), recover_at=6.0, latency=(0.05, 0.4))
+    found = Counter(v.property for m in runs for v in m.violations)
+    assert set(found) == {"orphan"}
+    robust = _runs("robust", range(40, 60), recover_at=6.0, latency=(0.05, 0.4))
+    assert [v for m in robust for v in m.violations] == []
+
+
 def test_paper_runs_show_double_assignment():
     monitors = _runs("paper", range(40))
     found = Counter(v.property for m in monitors for v in m.violations)
-    assert found["double_assignment"] > 0
-    assert set(found) <= {"double_assignment", "double_assignment_across_episodes"}
+    assert found["double_assignment"] > 0 and found["orphan"] > 0
+    assert set(found) <= {"double_assignment", "double_assignment_across_episodes", "orphan"}
 
 
 def test_same_seed_same_run():

@@ -2,7 +2,8 @@
 
 Each case gives a start state, an event, the row it must hit (index in the
 (state, event) entry), the states the step passes and the actions it emits, as
-read from the seed's Figure 2 / DESIGN 3.4 (paper) and our hardened design; the
+read from the seed's Figure 2 / DESIGN 3.4 (paper) and our hardened and robust designs
+(docs/protocol.md); the
 expectations are not read back from the tables.  A separate test checks that
 the cases cover every row of every table.
 """
@@ -133,8 +134,9 @@ def tmr(name, token):
 
 FAULT, RECOVER, REACHED = FaultDetected(Q), RecoveryDetected(), WaypointReached()
 
-# (id, variants, start, event, row index (paper, hardened), path, actions, extra check)
-# variants: "P" paper, "H" hardened, "PH" both (same outcome); "note" = ignored.
+# (id, variants, start, event, row index, path, actions, extra check)
+# variants: "P" paper, "H" hardened, "PH" both (same outcome), "R" robust (added below to
+# every hardened case it shares); "note" = ignored.
 N = None
 CASES = [
     # ---------------- helper: AcceptingRequests
@@ -306,6 +308,95 @@ CASES = [
     ("wy-reached", "PH", r_wreply(), REACHED, 0, "", "note", N),
 ]  # fmt: skip
 
+# robust is hardened plus holds and releases: every hardened case holds for it but these
+_ROBUST_DIFFERS = {
+    "ar-confirm", "ar-decline", "ar-fault", "wo-decline", "wo-decline-other", "wo-confirm",
+    "wo-fault-h", "wc-confirm-other", "wc-decline", "wc-decline-other", "wc-fault",
+    "mv-timeout", "mv-reached-exit", "mv-decline", "mv-fault-h", "w-fault", "w-recover",
+    "w-confirm", "wr-confirm", "wy-accept-h", "wy-confirm",
+}  # fmt: skip
+G = 1_000_001  # vehicle 1's own first episode: helper 2 serves it while 1 is healthy again
+
+
+def held(state: MachineState, poll: int | None = None) -> MachineState:
+    """``state`` of a vehicle still held by the helper (2) of its own episode."""
+    timers = state.timers + ((("poll", poll),) if poll else ())
+    seq = max([state.timer_seq, *(t for _, t in timers)])
+    if state.vehicle == 0:
+        return state.__class__(**{**_fields(state), "served": (1, E1), "timers": timers,
+                                  "timer_seq": seq})  # fmt: skip
+    return state.__class__(**{**_fields(state), "served": (2, G), "timers": timers,
+                              "timer_seq": seq, "episode_counter": 1})  # fmt: skip
+
+
+def _fields(s: MachineState) -> dict:
+    return {n: getattr(s, n) for n in MachineState.__slots__}
+
+
+ROBUST_CASES = [
+    ("ar-confirm-r", "R", H_IDLE, conf(), 0, "", "Decline>0", N),
+    ("ar-decline-r", "R", H_IDLE, dec(), 1, "", "note", N),
+    ("ar-released", "R", held(H_IDLE, 4), dec(src=2, dst=1, e=G), 0, "", "-poll",
+     lambda s: s.served is None and s.timers == ()),
+    ("ar-fault-r", "R", H_IDLE, FAULT, 1, "SendingRequest WaitingResponse", "Request* +response",
+     N),
+    ("ar-fault-held", "R", held(H_IDLE), FAULT, 0, "Waiting", "",
+     lambda s: s.faulty and s.p_star == Q and s.served == (2, G) and s.episode is None),
+    ("ar-poll", "R", held(H_IDLE, 4), tmr("poll", 4), 0, "", "Confirm>2 +poll",
+     lambda s: s.polls == 1),
+    ("wo-decline-r", "R", H_WO, dec(), 1, "AcceptingRequests", "-offer", N),
+    ("wo-decline-other-r", "R", H_WO, dec(e=E2), 2, "", "note", N),
+    ("wo-released", "R", held(H_WO), dec(src=2, dst=1, e=G), 0, "", "",
+     lambda s: s.served is None and s.role_state == "WaitingOffer"),
+    ("wo-confirm-r", "R", H_WO, conf(), 0, "", "Decline>0", N),
+    ("wo-fault-r", "R", H_WO, FAULT, 1, "SendingRequest WaitingResponse",
+     "-offer Decline>0 Request* +response", N),
+    ("wo-fault-held", "R", held(H_WO), FAULT, 0, "Waiting", "-offer Decline>0",
+     lambda s: s.faulty and s.peer is None),
+    ("wo-poll", "R", held(H_WO, 4), tmr("poll", 4), 0, "", "Confirm>2 +poll", N),
+    ("wc-confirm-other-r", "R", H_WC, conf(e=E2), 1, "", "Decline>0", N),
+    ("wc-decline-r", "R", H_WC, dec(), 1, "AcceptingRequests", "-confirm Decline>0", N),
+    ("wc-decline-other-r", "R", H_WC, dec(e=E2), 2, "", "note", N),
+    ("wc-released", "R", held(H_WC), dec(src=2, dst=1, e=G), 0, "", "",
+     lambda s: s.served is None),
+    ("wc-fault-r", "R", H_WC, FAULT, 1, "SendingRequest WaitingResponse",
+     "-confirm Decline>0 Request* +response", N),
+    ("wc-fault-held", "R", held(H_WC), FAULT, 0, "Waiting", "-confirm Decline>0", N),
+    ("wc-poll", "R", held(H_WC, 4), tmr("poll", 4), 0, "", "Confirm>2 +poll", N),
+    ("mv-timeout-r", "R", H_MV, tmr("waypoint", 3), 0, "AcceptingRequests", "ClrWp Decline>0",
+     N),
+    ("mv-reached-exit-r", "R", H_MV, REACHED, 0, "AcceptingRequests",
+     "-waypoint ClrWp Decline>0", "exit"),
+    ("mv-cancelled", "R", H_MV, dec(), 1, "AcceptingRequests", "-waypoint ClrWp Decline>0",
+     lambda s: s.peer is None and s.p_star is None),
+    ("mv-decline-other-r", "R", H_MV, dec(src=2, e=F), 2, "", "note", N),
+    ("mv-released", "R", held(H_MV), dec(src=2, dst=1, e=G), 0, "", "",
+     lambda s: s.served is None and s.role_state == "MovingToWaypoint"),
+    ("mv-confirm-other-r", "R", H_MV, conf(src=2, e=F), 1, "", "Decline>2", N),
+    ("mv-fault-r", "R", H_MV, FAULT, 1, "SendingRequest WaitingResponse",
+     "-waypoint ClrWp Decline>0 Request* +response", N),
+    ("mv-fault-held", "R", held(H_MV), FAULT, 0, "Waiting", "-waypoint ClrWp Decline>0", N),
+    ("mv-poll", "R", held(H_MV, 4), tmr("poll", 4), 0, "", "Confirm>2 +poll", N),
+    ("w-fault-r", "R", r_wait(), FAULT, 1, "SendingRequest WaitingResponse",
+     "-rerequest Request* +response", lambda s: s.p_star == Q and s.episode == E2),
+    ("w-fault-held", "R", r_served(), FAULT, 0, "", "", lambda s: s.p_star == Q),
+    ("w-recover-r", "R", r_wait(), RECOVER, 1, "AcceptingRequests", "-rerequest",
+     lambda s: not s.faulty and s.served is None),
+    ("w-recover-held", "R", held(r_served(), 4), RECOVER, 0, "AcceptingRequests",
+     "Decline>1 +poll", lambda s: not s.faulty and s.served == (1, E1)),
+    ("w-confirm-r", "R", r_wait(), conf(src=2, dst=0, e=F), 0, "", "Decline>2", N),
+    ("w-poll", "R", held(r_served(), 4), tmr("poll", 4), 0, "", "Confirm>1 +poll",
+     lambda s: s.polls == 1),
+    ("wr-confirm-r", "R", r_wresp(), conf(src=2, dst=0, e=F), 0, "", "Decline>2", N),
+    ("wy-accept-r", "R", r_wreply(), acc(), 0, "DeclinePending Waiting",
+     "-reply Confirm>1 Decline>2 +poll", lambda s: s.served == (1, E1) and s.polls == 0),
+    ("wy-confirm-r", "R", r_wreply(), conf(src=2, dst=0, e=F), 0, "", "Decline>2", N),
+]  # fmt: skip
+CASES = [
+    (c[0], c[1] + ("R" if "H" in c[1] and c[0] not in _ROBUST_DIFFERS else ""), *c[2:])
+    for c in CASES
+] + ROBUST_CASES
+
 # transient states' auto rows each case passes through (checked via the path)
 _AUTO_OF = {
     "SendingResponse", "AcceptingOffer", "RejectingOffer", "SendingRequest",
@@ -335,7 +426,7 @@ def _summary(actions) -> str:
 def _params():
     for case in CASES:
         for letter in case[1]:
-            variant = {"P": "paper", "H": "hardened"}[letter]
+            variant = {"P": "paper", "H": "hardened", "R": "robust"}[letter]
             yield pytest.param(variant, *case[2:], id=f"{variant}-{case[0]}")
 
 
@@ -390,7 +481,7 @@ def test_cases_cover_every_row():
         assert hit - rows == set(), f"{name}: tests of rows that do not exist"
 
 
-@pytest.mark.parametrize("variant", ["paper", "hardened"])
+@pytest.mark.parametrize("variant", ["paper", "hardened", "robust"])
 def test_unhandled_event_names_role_state_and_event(variant):
     config = ProtocolConfig(variant=variant)
     with pytest.raises(ProtocolError) as err:
@@ -493,7 +584,7 @@ def _universe(v: int) -> list:
 
 @settings(max_examples=80, deadline=None)
 @given(
-    variant=st.sampled_from(["paper", "hardened"]),
+    variant=st.sampled_from(["paper", "hardened", "robust"]),
     vehicle=st.sampled_from([0, 1]),
     picks=st.lists(st.integers(min_value=0, max_value=10**6), min_size=1, max_size=40),
 )
@@ -501,7 +592,7 @@ def test_any_event_sequence_keeps_the_machine_consistent(variant, vehicle, picks
     """Fuzz: never an exception, and a waiting state always has its timer armed."""
     config = ProtocolConfig(variant=variant, exit_on_waypoint=True)
     var = VARIANTS[variant]
-    universe = [e for e in _universe(vehicle) if variant == "hardened" or "Confirm" not in repr(e)]
+    universe = [e for e in _universe(vehicle) if variant != "paper" or "Confirm" not in repr(e)]
     s = initial_state(vehicle, config)
     for p in picks:
         events = universe + [TimerFired(n, t) for n, t in s.timers]

@@ -73,7 +73,7 @@ def simulate(
             t = horizon
             break
         machines[v], actions, transitions = step(machines[v], event, config)
-        monitor.observe(t, v, event, transitions, actions)
+        monitor.observe(t, v, event, transitions, actions, machines[v])
         log.append((t, v, tuple((x.from_state, x.to_state) for x in transitions)))
         for a in actions:
             if isinstance(a, Send):
@@ -82,6 +82,7 @@ def simulate(
                 for d in dsts:
                     copies = 0 if rng.random() < loss else 1 + int(rng.random() < dup)
                     for _ in range(copies):
+                        monitor.in_flight(d, m)
                         push(t + rng.uniform(*latency), d, Received(m, cost(m)))
             elif isinstance(a, StartTimer):
                 push(t + a.delay, v, TimerFired(a.name, a.token))

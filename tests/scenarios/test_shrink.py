@@ -163,7 +163,19 @@ def test_cli_shrinks_a_run_directory(tmp_path, capsys):
     data = {**BASE, "faults": BASE["faults"] + NOISE_FAULTS[:1], "network": NOISE_NET}
     out = _run_dir(tmp_path, data, "violating")
     capsys.readouterr()
-    rc = main(["shrink", str(out), "0", "--out", str(tmp_path / "reg"), "--max-runs", "60"])
+    rc = main(
+        [
+            "shrink",
+            str(out),
+            "0",
+            "--out",
+            str(tmp_path / "reg"),
+            "--max-runs",
+            "60",
+            "--property",
+            PROP,
+        ]
+    )  # the first violation in time is an orphan (paper)
     text = capsys.readouterr().out
     assert rc == 0
     assert "before: 2 faults, 2 partitions, 1 outages" in text

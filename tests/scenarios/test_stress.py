@@ -1,4 +1,4 @@
-"""The stress sweep (issue 8.3): hardened stays safe and live; paper's flaws are found.
+"""The stress sweep: hardened never double-assigns for one requester; paper's flaws are found.
 
 Runs the built-in ``stress-small`` sweep (500 randomized runs: 3-8 vehicles, 15 s, both
 variants, timeouts, latency, faults, loss, bursts, duplication, partitions, outages drawn
@@ -47,11 +47,15 @@ def test_the_sweep_is_large_and_covers_both_variants(stress):
         assert (g["reached_timeout_reply"] + g["reached_timeout_offer"] > 0).sum() >= 20
 
 
-def test_hardened_has_no_safety_violation_and_no_deadlock(stress):
+def test_hardened_loses_track_of_helpers_but_never_double_assigns_one_requester(stress):
+    # one requester in most runs: hardened's flaws need two (double_point, the fleet-stress
+    # sweep) or a requester that recovers or fails again with a helper on its way: orphan
     _, runs = stress
     v = _by_variant(runs)
     for prop in (*SAFETY, "liveness"):
-        assert v.loc[("hardened", prop), "violations"] == 0, prop
+        if prop != "orphan":
+            assert v.loc[("hardened", prop), "violations"] == 0, prop
+    assert v.loc[("hardened", "orphan"), "violations"] > 0
 
 
 def test_paper_violations_are_found(stress):
@@ -60,8 +64,9 @@ def test_paper_violations_are_found(stress):
     _, runs = stress
     v = _by_variant(runs)
     found = {p for p in MONITORED if v.loc[("paper", p), "violations"] > 0}
-    assert "double_assignment_across_episodes" in found
-    assert found <= {"double_assignment", "double_assignment_across_episodes"}
+    assert {"double_assignment_across_episodes", "orphan"} <= found
+    assert found <= {"double_assignment", "double_assignment_across_episodes", "double_point",
+                     "orphan"}  # fmt: skip
     assert (runs.loc[runs["protocol.variant"] == "paper", "status"] == "violation").sum() >= 3
 
 

@@ -1,0 +1,68 @@
+"""The radio driver: the point a failed vehicle asks for, round-trip timeouts, the monitor's
+view of the messages in flight."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import scenarios
+from desim import simulate
+from desim.engine import build_world
+from desim.rng import run_seed_sequence
+
+SLOW = 'network.latency={kind = "constant_jitter", base = 0.8, jitter = 0.05}'
+
+
+@pytest.mark.parametrize(("variant", "asks_for"), [("paper", "waypoint"),
+                                                   ("hardened", "waypoint"),
+                                                   ("robust", "goal")])  # fmt: skip
+def test_a_failed_helper_asks_for_what_its_variant_names(variant, asks_for):
+    sc = scenarios.load("fig5-corridor", [f"protocol.variant={variant}"])
+    world = build_world(sc, run_seed_sequence(1))
+    world.goal[1] = (0.25, 0.5)
+    assert world.drivers[1].fault_event().p_star == (0.25, 0.5)  # no waypoint: its goal
+    world.set_waypoint(1, (1.5, 0.5))  # heading for vehicle 0's point
+    want = (1.5, 0.5) if asks_for == "waypoint" else (0.25, 0.5)
+    assert world.drivers[1].fault_event().p_star == want
+
+
+def test_round_trip_timeouts_let_robust_help_over_a_slow_link():
+    """0.8 s each way: a fixed 1 s response timeout hears no Response in time."""
+
+    def run(adaptive: str):
+        sc = scenarios.load("fig5-corridor", ["protocol.variant=robust", SLOW,
+                                              f"protocol.adaptive_timeouts={adaptive}",
+                                              "timing.duration=40"])  # fmt: skip
+        return simulate(sc, seed=1).run
+
+    fixed, adaptive = run("false"), run("true")
+    assert fixed["episodes_started"] > 0 and fixed["episodes_succeeded"] == 0
+    assert adaptive["episodes_succeeded"] >= 1
+    assert adaptive["final_cost"] < 0.9 * adaptive["no_help_final_cost"]
+    assert adaptive["violations_liveness"] == 0  # the monitor knows the delays used
+
+
+def test_the_adapted_timeouts_follow_the_measured_round_trip():
+    sc = scenarios.load("fig5-corridor", ["protocol.variant=robust", SLOW, "timing.duration=12"])
+    world = build_world(sc, run_seed_sequence(1))
+    world.env.run(until=12)
+    rtt = world.drivers[0].rtt
+    assert rtt.samples >= 2
+    rto = rtt.rto(None, 1.0)
+    # about 1.6 s of round trip, smoothed: SRTT + 4 RTTVAR stays between 1.6 and 5 s
+    assert 1.6 < rto < 5.0
+
+
+def test_the_monitor_sees_every_copy_in_flight_and_its_end():
+    sc = scenarios.load("fig5-corridor", ["protocol.variant=robust", "network.duplication=0.3",
+                                          "timing.duration=20"])  # fmt: skip
+    world = build_world(sc, run_seed_sequence(3))
+    world.env.run(until=20)
+    flying = sum(world.monitor._flying.values())
+    records = world.channel.records()
+    in_flight = sum(r["fate"] == "in_flight" for r in records if r["kind"] != "Beacon")
+    # copies still on their way plus those delivered to an inbox not yet read
+    assert flying >= in_flight
+    assert flying <= in_flight + sum(len(q.items) for q in world.channel.inboxes)
+    assert np.isfinite(world.tessellation().total_cost)
