@@ -1,7 +1,8 @@
 """The ``desim`` command line (DESIGN 5b).
 
 Exit status: 0 success; 1 a check found violations or a replay diverged; 2 bad input
-(a one-line message on stderr naming the field and the value; nothing written).
+(a one-line message on stderr naming the field and the value; nothing written); 3 an
+exhaustive check stopped by ``--max-states`` before it saw every state (incomplete).
 """
 
 from __future__ import annotations
@@ -119,6 +120,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             resume=args.resume,
             limit=args.limit,
             progress=not args.no_progress,
+            overrides=args.set or None,
         )
     except ScenarioError as exc:
         raise BadInput(str(exc)) from None
@@ -193,18 +195,95 @@ def cmd_protocol_diagram(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def cmd_check(args: argparse.Namespace) -> int:
-    from protocol.checker import explore
+def _budget(text: str) -> int | tuple[int, ...]:
+    """``2`` (every requester) or ``2,1`` (one per requester): non-negative integers."""
+    try:
+        values = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected an integer or a comma list of integers, got {text!r}"
+        ) from None
+    if any(v < 0 for v in values):
+        raise argparse.ArgumentTypeError(f"expected non-negative integers, got {text!r}")
+    return values[0] if len(values) == 1 else values
 
-    report = explore(
-        args.variant,
-        helpers=args.helpers,
-        loss=args.loss,
-        duplication=args.duplication,
-        max_states=args.max_states,
-    )
-    print(report.summary())
-    return EXIT_FOUND if (report.violations or report.deadlocks) else EXIT_OK
+
+def cmd_check(args: argparse.Namespace) -> int:
+    import shlex
+    import time
+
+    from protocol.checker import explore
+    from protocol.config import ProtocolConfig
+    from protocol.counterexample import regression_test
+
+    model = {
+        "requesters": args.requesters,
+        "helpers": args.helpers,
+        "faults": args.faults,
+        "recoveries": args.recoveries,
+        "helper_faults": args.helper_faults,
+        "helper_recoveries": args.helper_recoveries,
+        "max_episodes": args.episodes,
+        "fleet_episodes": args.fleet_episodes,
+        "max_polls": args.polls,
+        "points": args.points,
+        "drift": not args.no_drift,
+    }
+    config = ProtocolConfig(variant=args.variant, exit_on_waypoint=args.exit_on_waypoint)
+    tty = sys.stderr.isatty()
+    t0 = time.perf_counter()
+
+    def progress(states: int, transitions: int, seconds: float) -> None:
+        if tty:
+            rate = states / max(seconds, 1e-9)
+            print(f"\r{states:,} states, {transitions:,} transitions, {rate:,.0f} states/s",
+                  end="", file=sys.stderr, flush=True)  # fmt: skip
+
+    try:
+        report = explore(
+            args.variant,
+            loss=args.loss,
+            duplication=args.duplication,
+            max_duplicates=args.max_duplicates,
+            max_states=args.max_states,
+            config=config,
+            symmetry=not args.no_symmetry,
+            progress=progress,
+            **model,  # type: ignore[arg-type]
+        )
+    except ValueError as exc:
+        raise BadInput(str(exc)) from None
+    if tty:
+        print(f"\r{' ' * 70}\r", end="", file=sys.stderr)
+    if args.json:
+        import json
+
+        print(json.dumps({
+            "variant": report.variant, "options": dict(report.options),
+            "states": report.states, "transitions": report.transitions,
+            "complete": report.complete, "seconds": round(time.perf_counter() - t0, 3),
+            "counts": dict(report.counts),
+            "violations": [{"property": v.property, "detail": v.detail, "trace": list(v.trace)}
+                           for v in report.violations],
+        }, indent=2))  # fmt: skip
+    else:
+        print(report.summary())
+    if args.regression and report.violations:
+        out = Path(args.regression)
+        out.mkdir(parents=True, exist_ok=True)
+        command = "desim check " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+        replay_model = {k: v for k, v in model.items() if k != "max_polls"}
+        replay_model["max_polls"] = report.options["max_polls"]
+        for cx in report.violations:
+            if cx.property == "deadlock":
+                continue
+            path = out / f"test_check_{report.variant}_{cx.property}.py"
+            text = regression_test(report, cx, command, replay_model)
+            tmp = path.with_suffix(".py.tmp")
+            tmp.write_text(text)
+            tmp.replace(path)
+            print(f"regression test written to {path}")
+    return report.exit_code
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -249,6 +328,13 @@ def _parser() -> argparse.ArgumentParser:
         "--limit", type=_pos_int, metavar="K", help="run only the next chunks covering K runs"
     )
     w.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    w.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override a field of every run, after the spec's own `set` (repeatable; a "
+        "resume needs the same overrides)",
+    )
     w.set_defaults(fn=cmd_sweep)
 
     rp = sub.add_parser("replay", help="re-run one stored run and check its event digest")
@@ -271,16 +357,133 @@ def _parser() -> argparse.ArgumentParser:
     rep.set_defaults(fn=cmd_report)
 
     d = sub.add_parser("protocol-diagram", help="print the help FSM drawn from its table")
-    d.add_argument("--variant", choices=["paper", "hardened"], default="paper")
-    d.add_argument("--format", choices=["mermaid", "dot"], default="mermaid")
+    d.add_argument(
+        "--variant",
+        choices=["paper", "hardened", "robust"],
+        default="paper",
+        help="protocol variant whose table is drawn (default paper)",
+    )
+    d.add_argument(
+        "--format",
+        choices=["mermaid", "dot"],
+        default="mermaid",
+        help="diagram language (default mermaid)",
+    )
     d.set_defaults(fn=cmd_protocol_diagram)
 
-    c = sub.add_parser("check", help="exhaustively explore the help FSM's interleavings")
-    c.add_argument("--variant", choices=["paper", "hardened"], default="paper")
-    c.add_argument("--helpers", type=_pos_int, default=2)
-    c.add_argument("--loss", action="store_true")
-    c.add_argument("--duplication", action="store_true")
-    c.add_argument("--max-states", type=_pos_int, default=2_000_000)
+    c = sub.add_parser(
+        "check",
+        help="exhaustively explore the help FSM's interleavings",
+        description="Explore every interleaving of the help protocol's machines: any "
+        "delivery order, timers firing at any time, both cost outcomes of eq. (5). "
+        "Exit 0 nothing violated, 1 a property violated, 3 stopped by --max-states "
+        "before every state was seen (incomplete), 2 bad input.",
+    )
+    c.add_argument(
+        "--variant",
+        choices=["paper", "hardened", "robust"],
+        default="paper",
+        help="protocol variant (default paper)",
+    )
+    c.add_argument(
+        "--requesters",
+        type=_pos_int,
+        default=1,
+        help="vehicles that may fail (ids 0..R-1; default 1)",
+    )
+    c.add_argument("--helpers", type=_pos_int, default=2, help="healthy vehicles (default 2)")
+    c.add_argument(
+        "--faults",
+        type=_budget,
+        default=1,
+        metavar="N[,N...]",
+        help="failures each requester may detect (or one per requester; default 1)",
+    )
+    c.add_argument(
+        "--recoveries",
+        type=_budget,
+        default=0,
+        metavar="N[,N...]",
+        help="recoveries each requester may detect (default 0)",
+    )
+    c.add_argument(
+        "--helper-faults",
+        type=_nonneg_int,
+        default=0,
+        help="failures each helper may detect, in any state (default 0)",
+    )
+    c.add_argument(
+        "--helper-recoveries",
+        type=_nonneg_int,
+        default=0,
+        help="recoveries each helper may detect (default 0)",
+    )
+    c.add_argument(
+        "--episodes",
+        type=_budget,
+        default=None,
+        metavar="N[,N...]",
+        help="help episodes each vehicle may open, re-requests included "
+        "(default 2 with one requester, 1 with more)",
+    )
+    c.add_argument(
+        "--fleet-episodes",
+        type=_pos_int,
+        default=None,
+        help="episodes all vehicles together may open (default: no bound)",
+    )
+    c.add_argument(
+        "--polls",
+        type=_nonneg_int,
+        default=None,
+        help="Confirms a held robust requester may re-send (default 1 with --loss, else 0)",
+    )
+    c.add_argument(
+        "--points",
+        choices=["driver", "distinct", "shared"],
+        default="driver",
+        help="the point each request names: what the simulator passes "
+        "(default), each vehicle its own, or one point for requesters 0 and 1",
+    )
+    c.add_argument("--loss", action="store_true", help="the network may drop any message")
+    c.add_argument(
+        "--duplication",
+        action="store_true",
+        help="the network may duplicate messages (--max-duplicates per run)",
+    )
+    c.add_argument(
+        "--max-duplicates",
+        type=_nonneg_int,
+        default=1,
+        help="duplicates per run with --duplication (default 1)",
+    )
+    c.add_argument(
+        "--no-drift",
+        action="store_true",
+        help="a helper's cost never changes between its Response and the Offer",
+    )
+    c.add_argument(
+        "--exit-on-waypoint",
+        action="store_true",
+        help="helpers leave MovingToWaypoint near the goal (seed VI.A.2)",
+    )
+    c.add_argument(
+        "--no-symmetry",
+        action="store_true",
+        help="store every state, not one per orbit of interchangeable vehicles",
+    )
+    c.add_argument(
+        "--max-states",
+        type=_pos_int,
+        default=20_000_000,
+        help="stop after this many states: the result is then incomplete",
+    )
+    c.add_argument(
+        "--regression",
+        metavar="DIR",
+        help="write each violation's shortest trace as a replaying test in DIR",
+    )
+    c.add_argument("--json", action="store_true", help="print a machine-readable summary")
     c.set_defaults(fn=cmd_check)
     return p
 

@@ -176,7 +176,9 @@ class SweepReport:
         return self.planned - self.complete
 
     def resume_command(self) -> str:
-        return f"desim sweep {shlex.quote(self.source)} --out {shlex.quote(str(self.out))}"
+        # the source already carries its --set overrides, quoted
+        src = self.source if " --set " in self.source else shlex.quote(self.source)
+        return f"desim sweep {src} --out {shlex.quote(str(self.out))}"
 
 
 def shard_name(chunk: int) -> str:
@@ -656,12 +658,15 @@ def run_sweep(
     resume: bool = False,
     limit: int | None = None,
     progress: bool = True,
+    overrides: list[str] | None = None,
 ) -> SweepReport:
     """Plan, check ``out``, run the missing chunks and report.
 
     Parameters
     ----------
     spec_or_path : a :class:`SweepSpec`, a spec table, a built-in sweep name or a path.
+    overrides : ``dotted.key=value`` appended to the spec's ``set`` (every run gets them;
+        the plan, and so a resume, depends on them).
     workers : local processes (default: the usable cores; 0 runs in this process).
     scheduler, dask_local : run on Dask (an existing scheduler, or N loopback workers).
     resume : require ``out`` to hold this sweep already (it is resumed either way).
@@ -677,6 +682,9 @@ def run_sweep(
     else:
         spec, where = load_spec(spec_or_path)
         source = str(spec_or_path) if not isinstance(spec_or_path, dict) else spec.name
+    if overrides:
+        spec = spec.model_copy(update={"set": [*spec.set, *overrides]})
+        source = " ".join([shlex.quote(source), *(f"--set {shlex.quote(o)}" for o in overrides)])
     if limit is not None and limit < 1:
         raise SweepError(f"--limit must be >= 1, got {limit}")
     plan = make_plan(spec, where, label=source)
@@ -762,7 +770,8 @@ def _drive(
     postfix()
 
     def where() -> str:
-        cmd = f"desim sweep {shlex.quote(source)} --out {shlex.quote(str(out))} --resume"
+        src = source if " --set " in source else shlex.quote(source)
+        cmd = f"desim sweep {src} --out {shlex.quote(str(out))} --resume"
         return f"{done + ran} of {plan.planned} runs complete in {out}; resume with: {cmd}"
 
     try:
