@@ -19,6 +19,7 @@ measured positions.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -72,6 +73,7 @@ class ProtocolDriver:
         cfg = self.config
         self.rtt = RttEstimator(cfg.rto_min, cfg.rto_max) if cfg.adaptive else None
         self._asked: dict[tuple, float] = {}
+        self._windows: dict[int, float] = {}  # requester -> window of its last Request
 
     # -------------------------------------------------------------- timers
     def next_timeout(self) -> float | None:
@@ -125,11 +127,16 @@ class ProtocolDriver:
     # -------------------------------------------------------------- adaptive timeouts
     def _adapt(self, action: object) -> object:
         """A StartTimer of a negotiation timer gets the measured round-trip timeout."""
+        rtt, cfg, s = self.rtt, self.config, self.state
         if not isinstance(action, proto.StartTimer):
             if isinstance(action, proto.Send):
-                self._note_sent(action.message)
+                m = action.message
+                if isinstance(m, proto.Request):
+                    # the collection window this Request opens (the "response" timer)
+                    m = dataclasses.replace(m, window=rtt.rto(None, cfg.response_timeout))
+                    action = proto.Send(m)
+                self._note_sent(m)
             return action
-        rtt, cfg, s = self.rtt, self.config, self.state
         name = action.name
         if name == "response":
             delay = rtt.rto(None, cfg.response_timeout)
@@ -138,12 +145,13 @@ class ProtocolDriver:
         elif name == "confirm":
             delay = rtt.rto(s.peer, cfg.confirm_timeout)
         elif name == "offer":
-            # the requester's collection window, then the Offer's way back
-            if rtt.samples == 0:
-                delay = cfg.offer_timeout
-            else:
-                delay = min(cfg.rto_max, rtt.rto(None, cfg.response_timeout)
-                            + rtt.rto(s.peer, cfg.reply_timeout))  # fmt: skip
+            # The requester's collection window, which its Request names, then the
+            # Offer's way back: a helper that gives up sooner declines Offers that
+            # were on their way (the window grows with the requester's round trips).
+            window = self._windows.get(s.peer)
+            if window is None:
+                window = rtt.rto(None, cfg.response_timeout)
+            delay = window + rtt.rto(s.peer, window)
         else:
             return action
         return proto.StartTimer(name, delay, action.token)
@@ -182,6 +190,8 @@ class ProtocolDriver:
         msg = env.payload
         if self.rtt is not None:
             self._sample(msg)
+            if isinstance(msg, proto.Request) and msg.window is not None:
+                self._windows[msg.src] = msg.window
         cost = None
         if isinstance(msg, proto.Request) and msg.src != self.i:
             cost = self.helper_term(msg.src, np.asarray(msg.p_star, float))

@@ -569,19 +569,9 @@ _ROBUST: dict[tuple[str, str], tuple[Row, ...]] = {
         ),
         ignore("fixed waiting period (seed VI.A.2)"),
     ),
-    ("MovingToWaypoint", "Decline"): (
-        _RELEASED,
-        go(
-            "AcceptingRequests",
-            "cancel_waypoint",
-            "clear_waypoint",
-            "withdraw",
-            "forget_peer",
-            when=("serving_sender",),
-            why="the requester cancelled: stop, release",
-        ),
-        ignore("another requester or episode"),
-    ),
+    # A robust requester never cancels a confirmed helper (it lets it come even when it
+    # recovers), so a Decline here is a release of our own hold or a stale message.
+    ("MovingToWaypoint", "Decline"): (_RELEASED, ignore("another requester or episode")),
     ("MovingToWaypoint", "Confirm"): (
         ignore("a poll: still on the way", when=("serving_sender",)),
         _ANSWER_CONFIRM,
@@ -613,10 +603,9 @@ _ROBUST: dict[tuple[str, str], tuple[Row, ...]] = {
             "cancel_rerequest",
             "close_episode",
             "become_healthy",
-            "cancel_served",
             "arm_poll",
             when=_HOLD,
-            why="tell our helper not to come; held until it releases us",
+            why="let our helper come (the recovery may be false); held until it releases us",
         ),
         go("AcceptingRequests", "cancel_rerequest", *_TO_HELPER),
     ),

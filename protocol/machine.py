@@ -317,13 +317,6 @@ def _poll_served(d: _Draft) -> None:
         d.polls += 1
 
 
-def _cancel_served(d: _Draft) -> None:
-    """Tell the served helper not to come (a recovered vehicle); still held until released."""
-    if d.served is not None:
-        helper, episode = d.served
-        d.send(Decline(d.vehicle, helper, episode))
-
-
 def _serve_request(d: _Draft) -> None:
     d.peer, d.p_star, d.episode = d.msg.src, d.msg.p_star, d.msg.episode
     d.j_ji = _need_cost(d, "the helper's J_ji")
@@ -391,7 +384,6 @@ EFFECTS: dict[str, Callable[[_Draft], None]] = {
     "mark_served": _mark_served,
     "clear_served": _set(served=None, polls=0),
     "poll_served": _poll_served,
-    "cancel_served": _cancel_served,
     "serve_request": _serve_request,
     "note_episode": _note_episode,
     "send_response": lambda d: d.send(Response(d.vehicle, d.peer, d.j_ji, d.episode)),

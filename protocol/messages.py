@@ -95,16 +95,28 @@ def _check_point(name: str, value: object) -> None:
 
 @dataclass(frozen=True, slots=True)
 class Request:
-    """``Request(j, p*)``: j cannot reach ``p_star`` (the centroid of V_j(P, J)); broadcast."""
+    """``Request(j, p*)``: j cannot reach ``p_star`` (the centroid of V_j(P, J)); broadcast.
+
+    ``window`` (seconds, or ``None``) is how long j collects Responses.  The machines
+    never read it: with adaptive timeouts the driver fills it in, so that a helper waits
+    for the Offer as long as the requester actually collects, plus the Offer's way back
+    (docs/protocol.md, "Timeouts").  The checker lets timers fire at any time, so the
+    field does not change what it explores.
+    """
 
     src: int
     p_star: tuple[float, float]
     episode: int
+    window: float | None = None
 
     def __post_init__(self) -> None:
         _check_vehicle("Request.src", self.src)
         _check_point("Request.p_star", self.p_star)
         _check_episode(self.episode)
+        if self.window is not None and not (
+            isinstance(self.window, int | float) and math.isfinite(self.window) and self.window > 0
+        ):
+            raise ValueError(f"Request.window must be None or a time > 0, got {self.window!r}")
 
 
 @dataclass(frozen=True, slots=True)

@@ -54,6 +54,30 @@ def test_the_adapted_timeouts_follow_the_measured_round_trip():
     assert 1.6 < rto < 5.0
 
 
+def test_a_helper_waits_for_the_offer_as_long_as_the_request_says():
+    """The Request names its collection window; the helper's offer timer covers it plus
+    a round trip, so a slow requester's Offer is not declined on arrival."""
+    sc = scenarios.load("fig5-corridor", ["protocol.variant=robust", SLOW, "timing.duration=12"])
+    world = build_world(sc, run_seed_sequence(1))
+    sent, armed = [], []
+    for d in world.drivers:
+        carry = d.carry_out
+
+        def spy(action, d=d, carry=carry):
+            if type(action).__name__ == "Send" and type(action.message).__name__ == "Request":
+                sent.append((world.env.now, action.message.window))
+            if type(action).__name__ == "StartTimer" and action.name == "offer":
+                armed.append((d.i, world.env.now, action.delay, d._windows.get(d.state.peer)))
+            carry(action)
+
+        d.carry_out = spy
+    world.env.run(until=12)
+    assert len(sent) >= 2 and all(w is not None and w > 0 for _, w in sent)
+    assert sent[-1][1] > 1.0  # the window grew with the measured round trip (0.8 s a leg)
+    assert armed and all(delay > window for _, _, delay, window in armed)
+    assert all(window in {w for _, w in sent} for *_, window in armed)
+
+
 def test_the_monitor_sees_every_copy_in_flight_and_its_end():
     sc = scenarios.load("fig5-corridor", ["protocol.variant=robust", "network.duplication=0.3",
                                           "timing.duration=20"])  # fmt: skip

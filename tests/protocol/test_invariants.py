@@ -132,9 +132,9 @@ def test_two_requesters_one_point_is_a_double_point():
 def test_orphan_waits_for_the_messages_in_flight_between_the_two():
     f = Fleet("robust")
     f.elect(0, 1)
-    f.feed(0, RecoveryDetected())  # robust: cancels, still counts 1 as assigned
-    assert f.found == []
-    f.deliver(1, Decline, src=0)  # 1 stops and releases 0
+    f.feed(0, RecoveryDetected())  # robust: lets 1 come, still counts it as assigned
+    assert f.found == [] and f.m[0].served is not None
+    f.fire(1, "waypoint")  # 1 gives up the trip and releases 0
     f.deliver(0, Decline, src=1)
     assert f.found == [] and f.m[0].served is None and f.m[1].role_state == "AcceptingRequests"
     # hardened forgets its helper at once: the orphan shows when nothing is in flight

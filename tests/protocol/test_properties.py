@@ -92,14 +92,12 @@ def test_orphan_needs_an_uncounting_requester_and_nothing_in_flight():
     assert names(state_findings(HARD, CFG, [gone, moving(1, 0, 1)])) == ["orphan"]
     from protocol.messages import Decline
 
-    # only a message its receiver would act on counts as "can change that": a robust
-    # helper stops on its requester's Decline, a hardened one ignores it
+    # only a message its receiver would act on counts as "can change that": a moving
+    # helper ignores a Decline from its requester (robust requesters never cancel)
     robust, rcfg = VARIANTS["robust"], ProtocolConfig(variant="robust")
     in_flight = [(1, Decline(0, 1, 1))]
-    assert names(state_findings(robust, rcfg, [gone, moving(1, 0, 1)], in_flight)) == []
+    assert names(state_findings(robust, rcfg, [gone, moving(1, 0, 1)], in_flight)) == ["orphan"]
     assert names(state_findings(HARD, CFG, [gone, moving(1, 0, 1)], in_flight)) == ["orphan"]
-    other = [(1, Decline(0, 1, 2))]  # another episode: changes nothing here
-    assert names(state_findings(robust, rcfg, [gone, moving(1, 0, 1)], other)) == ["orphan"]
     # an Accept that would let the requester count the helper (it offered to it)
     offering = MachineState(0, "WaitingReply", faulty=True, episode=1, offered_to=1,
                             timers=(("reply", 1),), timer_seq=1)  # fmt: skip
