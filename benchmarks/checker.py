@@ -1,28 +1,24 @@
-"""Speed of the exhaustive protocol checker, against baselines measured in the same run.
+"""The exhaustive protocol checker on the configurations the README reports.
 
-For each variant and option set it times:
+For each configuration and variant it runs :func:`protocol.checker.explore` (the compiled
+search, the default) to completion and prints one Markdown row: states, transitions,
+the properties violated (with the number of violating states or steps), CPU and wall
+seconds.  Then, as the baseline measured in the same run, it explores the first
+``--cap`` states of the same space with the pure-Python search (``engine="python"``)
+and with the compiled one, and prints the ratio of their rates (states per CPU second).
 
-- ``naive``             an obvious BFS that calls ``step`` for every successor
-                        (``tests/protocol/naive_bfs.py``): the baseline;
-- ``explore raw``       the checker without pruning (``prune=False``): the same raw
-                        space as ``naive``, so the ratio is like for like;
-- ``explore``           the default (memoized steps, dead-message pruning, no graph),
-                        run to completion: its seconds are the time to verify;
-- ``explore graph``     the default plus the networkx state graph (``graph=True``).
+    python benchmarks/checker.py                  # every configuration (about 25 min)
+    python benchmarks/checker.py --skip-heavy     # without the two-requester loss+dup rows
+    python benchmarks/checker.py --only "two requesters"
 
-It prints medians over ``--repeats`` runs (wall and CPU seconds, states per CPU
-second) and the ratio of each rate to the naive baseline's.  Capped runs (``*``)
-explore the first states of the breadth-first order only; their rate is still a
-rate over the same prefix.
-
-    python benchmarks/checker.py            # full table (a few minutes)
-    python benchmarks/checker.py --quick    # one repeat, smaller caps
+Rows whose search hits ``--max-states`` are marked ``incomplete``; their violations are
+those found in the states explored.
 """
 
 from __future__ import annotations
 
 import argparse
-import statistics
+import json
 import sys
 import time
 from pathlib import Path
@@ -30,66 +26,84 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from protocol.checker import explore
-from tests.protocol.naive_bfs import naive_explore
 
-OPTIONS = {
-    "plain": {},
-    "loss": {"loss": True},
-    "dup": {"duplication": True},
-    "loss+dup": {"loss": True, "duplication": True},
-}
+VARIANTS = ("paper", "hardened", "robust")
+
+#: name -> (explore keywords, heavy); `desim check` flags in the comments.
+CONFIGS: dict[str, tuple[dict, bool]] = {
+    # --requesters 1 --helpers 2
+    "one requester": ({"requesters": 1, "helpers": 2}, False),
+    # --requesters 1 --helpers 2 --faults 2 --recoveries 1
+    "one requester, flapping": ({"requesters": 1, "helpers": 2, "faults": 2, "recoveries": 1},
+                                False),
+    # --requesters 2 --helpers 2
+    "two requesters": ({"requesters": 2, "helpers": 2}, False),
+    # --requesters 2 --helpers 1 --recoveries 0,1 --episodes 2,1
+    "run 341 (one recovers, re-elected)": (
+        {"requesters": 2, "helpers": 1, "recoveries": (0, 1), "max_episodes": (2, 1)}, False),
+    # --requesters 2 --helpers 1 --helper-faults 1 --helper-recoveries 1
+    "helpers fail and recover": (
+        {"requesters": 2, "helpers": 1, "helper_faults": 1, "helper_recoveries": 1}, False),
+    # --requesters 2 --helpers 2 --points shared
+    "two requesters, one shared point": ({"requesters": 2, "helpers": 2, "points": "shared"},
+                                         False),
+    # --requesters 1 --helpers 2 --loss --duplication
+    "one requester, loss+dup": ({"requesters": 1, "helpers": 2, "loss": True,
+                                 "duplication": True}, False),
+    # --requesters 2 --helpers 2 --loss --duplication
+    "two requesters, loss+dup": ({"requesters": 2, "helpers": 2, "loss": True,
+                                  "duplication": True}, True),
+}  # fmt: skip
 
 
-def _time(fn) -> tuple[float, float, int]:
-    # CPU time as well as wall time: the benchmark machine may be shared
+def _timed(**kw):
     t0, c0 = time.perf_counter(), time.process_time()
-    states = fn()
-    return time.perf_counter() - t0, time.process_time() - c0, states
+    rep = explore(**kw)
+    return rep, time.perf_counter() - t0, time.process_time() - c0
 
 
-def _median(fn, repeats: int) -> tuple[float, float, int]:
-    runs = [_time(fn) for _ in range(repeats)]
-    wall = statistics.median(r[0] for r in runs)
-    return wall, statistics.median(r[1] for r in runs), runs[0][2]
+def _violations(rep) -> str:
+    found = {k: v for k, v in sorted(rep.counts.items()) if v}
+    return ", ".join(f"{k} {v:,}" for k, v in found.items()) or "none"
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--only", action="append", help="configuration name (repeatable)")
+    ap.add_argument("--variant", action="append", choices=VARIANTS)
+    ap.add_argument("--skip-heavy", action="store_true")
+    ap.add_argument("--max-states", type=int, default=100_000_000)
+    ap.add_argument("--cap", type=int, default=100_000, help="states of the speed baseline")
+    ap.add_argument("--json", type=Path, help="also write the rows here")
     args = ap.parse_args()
-    repeats = 1 if args.quick else args.repeats
-    # the baselines explore the same first `cap` states of the raw space
-    cap = 5_000 if args.quick else 20_000
-
-    print(f"{'variant':9} {'options':9} {'method':14} {'states':>9} {'wall s':>7} "
-          f"{'cpu s':>7} {'states/cpu-s':>12} {'vs naive':>8}")  # fmt: skip
-    for variant in ("paper", "hardened"):
-        for name, opts in OPTIONS.items():
-
-            def naive(v=variant, o=opts, c=cap):
-                return naive_explore(v, max_states=c, **o)[0]
-
-            w, c, n = _median(naive, repeats)
-            base = n / c
-            rows = [("naive", n, w, c, n >= cap)]
-            graph_limit = 10**7 if name in ("plain", "loss") else cap
-            for method, kw, limit in (
-                ("explore raw", {"prune": False}, cap),
-                ("explore", {}, 10**7),
-                ("explore graph", {"graph": True}, graph_limit),
-            ):
-
-                def run(v=variant, kw=kw, limit=limit, opts=opts):
-                    return explore(v, max_states=limit, **kw, **opts).states
-
-                w, c, n = _median(run, repeats)
-                rows.append((method, n, w, c, n >= limit))
-            for method, n, w, c, capped in rows:
-                mark = "*" if capped else " "
-                print(f"{variant:9} {name:9} {method:14} {n:>8}{mark} {w:7.2f} {c:7.2f} "
-                      f"{n / c:12.0f} {n / c / base:7.1f}x")  # fmt: skip
-    print("* capped by max_states: the rate is over the first states of the BFS order")
+    names = args.only or [n for n, (_, heavy) in CONFIGS.items()
+                          if not (heavy and args.skip_heavy)]  # fmt: skip
+    unknown = [n for n in names if n not in CONFIGS]
+    if unknown:
+        ap.error(f"--only: unknown configuration {unknown[0]!r}; choose from {list(CONFIGS)}")
+    variants = args.variant or list(VARIANTS)
+    rows = []
+    print("| configuration | variant | states | transitions | violations | CPU s | wall s "
+          "| compiled / python |")  # fmt: skip
+    print("|---|---|---:|---:|---|---:|---:|---:|")
+    for name in names:
+        kw, _ = CONFIGS[name]
+        for v in variants:
+            rep, wall, cpu = _timed(variant=v, max_states=args.max_states, **kw)
+            cap = min(args.cap, rep.states)
+            py, _, py_cpu = _timed(variant=v, max_states=cap, engine="python", **kw)
+            co, _, co_cpu = _timed(variant=v, max_states=cap, **kw)
+            ratio = (co.states / co_cpu) / (py.states / py_cpu)
+            done = "" if rep.complete else " (incomplete)"
+            row = {"configuration": name, "variant": v, "states": rep.states,
+                   "transitions": rep.transitions, "complete": rep.complete,
+                   "violations": {k: c for k, c in rep.counts.items() if c},
+                   "cpu_s": cpu, "wall_s": wall, "compiled_vs_python": ratio}  # fmt: skip
+            rows.append(row)
+            print(f"| {name} | `{v}` | {rep.states:,}{done} | {rep.transitions:,} | "
+                  f"{_violations(rep)} | {cpu:.1f} | {wall:.1f} | {ratio:.1f}x |", flush=True)
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
 
 
 if __name__ == "__main__":
