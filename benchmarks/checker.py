@@ -100,8 +100,11 @@ def main() -> None:
                    "violations": {k: c for k, c in rep.counts.items() if c},
                    "cpu_s": cpu, "wall_s": wall, "compiled_vs_python": ratio}  # fmt: skip
             rows.append(row)
-            print(f"| {name} | `{v}` | {rep.states:,}{done} | {rep.transitions:,} | "
-                  f"{_violations(rep)} | {cpu:.1f} | {wall:.1f} | {ratio:.1f}x |", flush=True)
+            print(
+                f"| {name} | `{v}` | {rep.states:,}{done} | {rep.transitions:,} | "
+                f"{_violations(rep)} | {cpu:.1f} | {wall:.1f} | {ratio:.1f}x |",
+                flush=True,
+            )
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
 
