@@ -1,6 +1,6 @@
 """analysis: read desim datasets, compute metrics, write reports and figures.
 
-Works on a dataset directory without running anything (DESIGN section 2): it imports
+Works on a dataset directory without running anything (docs/reading.md 2): it imports
 desim (geometry, table schemas) but never ``scenarios``.
 
 Public API

@@ -1,6 +1,6 @@
 """A GIF of one run: cells, vehicles, help-protocol messages and FSM states over time.
 
-Each frame is one timeseries sample (DESIGN section 5; frames are subsampled evenly to at
+Each frame is one timeseries sample (docs/reading.md 5; frames are subsampled evenly to at
 most ``max_frames``): the region with density shading and static obstacles, the bounded
 Voronoi cells of the live vehicles at that instant (eq. 1), each vehicle with its recent
 trail and its goal (the centroid of its cell, Section II.C, as a star), its FSM state

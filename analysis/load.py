@@ -1,4 +1,4 @@
-"""Loading a Parquet dataset directory into pandas (DESIGN section 5).
+"""Loading a Parquet dataset directory into pandas (docs/reading.md 5).
 
 A dataset directory ``DIR`` holds one folder per table, each with shards::
 

@@ -1,6 +1,6 @@
 """Metrics of a dataset as tidy DataFrames, grouped by any parameter columns.
 
-Every function takes the `runs` table (DESIGN section 5) and ``by``, a list of columns
+Every function takes the `runs` table (docs/reading.md 5) and ``by``, a list of columns
 (typically :func:`analysis.load.param_columns`); it returns one row per group with the
 ``by`` columns first (one row for all runs when ``by`` is empty). Runs whose status is
 ``error`` have no outcome figures and are left out (:func:`analysis.report` lists them).
@@ -321,7 +321,7 @@ def _weighted(values: pd.Series, weights: pd.Series | None) -> float:
 
 
 def protocol_metrics(runs: pd.DataFrame, by: Sequence[str] | str | None = None) -> pd.DataFrame:
-    """Help-protocol outcomes per group (seed Section IV, DESIGN 3.4).
+    """Help-protocol outcomes per group (seed Section IV, docs/reading.md 3.4).
 
     Returns
     -------

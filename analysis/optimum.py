@@ -9,7 +9,7 @@ run ends from that best, this module minimizes the coverage cost J (eq. 2) centr
     min over p_free  J([p_fixed, p_free], I)
 
 with the failed vehicles fixed at their final positions and vehicles under a total
-failure left out of I (peers ignore them, DESIGN 3.6). It runs *constrained Lloyd
+failure left out of I (peers ignore them, docs/reading.md 3.6). It runs *constrained Lloyd
 iterations* (each free vehicle jumps to the centroid C_{V_i} of its cell, Section II.C;
 the fixed ones stay), which never increase J, from several starts: the run's own final
 positions (so the answer is never worse than where the protocol stopped, up to the

@@ -8,7 +8,7 @@ in the same process, a *bare* loop of the same shape (per-vehicle 10 Hz SimPy pr
 that only read positions, one vectorized 100 Hz motion step) as the baseline.  The
 breakdown comes from cProfile: own time summed by module (geometry, navigation,
 detector, SimPy, recording, network, vehicles, other), so the next bottleneck is visible.
-Targets (issue 3): paper-fig1 60 s within 150 ms median; 100 vehicles within 2 s; 1000
+Targets: paper-fig1 60 s within 150 ms median; 100 vehicles within 2 s; 1000
 vehicles within 15 s.
 """
 

@@ -20,7 +20,7 @@ in-range case both methods' length error against a fine-step reference is printe
 
 Detector: median per update (batches of 1000 samples) of :class:`SignTestDetector`
 against recomputing ``count_decreases`` + ``sign_test_pvalue`` over the window each time.
-Target (issue): flow_path < 200 µs median at 3 vehicles.
+Target: flow_path < 200 µs median at 3 vehicles.
 """
 
 from __future__ import annotations

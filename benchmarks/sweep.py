@@ -1,4 +1,4 @@
-"""Sweep benchmark (issue 7): throughput, parallel efficiency and dataset size.
+"""Sweep benchmark: throughput, parallel efficiency and dataset size.
 
     python benchmarks/sweep.py [--runs 200] [--spec fig5-swarm] [--no-baseline] [--repeat 1]
 

@@ -1,7 +1,7 @@
 """desim: a discrete-event simulator for fault-tolerant Voronoi coverage control.
 
 Public API: :func:`simulate` runs a :class:`Scenario` and returns a :class:`RunResult`
-holding the run's tables (DESIGN section 5) in memory.
+holding the run's tables (docs/reading.md 5) in memory.
 """
 
 from desim.config import Scenario

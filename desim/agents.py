@@ -2,7 +2,7 @@
 
 Per vehicle: a sensing loop (own period and phase: measure, goal, replan; every
 ``detector.period`` it also feeds the sign-test detector) and, when enabled, beacon and
-protocol loops (:mod:`desim.protocol_agent`).  Fleet-wide: the fault schedule (plus one
+protocol loops (:mod:`desim.radio`).  Fleet-wide: the fault schedule (plus one
 process per waypoint-triggered fault) and the timeseries sampler.  Motion has no process
 of its own: the fixed-step integrator runs on demand (:meth:`desim.world.World.sync`),
 which gives the same trajectory as a process ticking every ``motion_step`` because the
@@ -52,7 +52,7 @@ def sensing_process(env: simpy.Environment, world: World, i: int, phase: float) 
 
 
 def sampler_process(env: simpy.Environment, world: World) -> Proc:
-    """Timeseries rows at a fixed interval (DESIGN 5)."""
+    """Timeseries rows at a fixed interval (docs/reading.md 5)."""
     interval = world.sc.recording.interval
     while True:
         world.record_sample()
@@ -60,7 +60,7 @@ def sampler_process(env: simpy.Environment, world: World) -> Proc:
 
 
 def fault_process(env: simpy.Environment, world: World) -> Proc:
-    """Carry out the fault schedule, given as data (DESIGN 3.6), in time then input order.
+    """Carry out the fault schedule, given as data (docs/reading.md 3.6), in time then input order.
 
     Faults with ``trigger = "waypoint"`` each get a :func:`waypoint_fault_process` (in
     input order); the time-triggered ones are carried out here, as they always were.

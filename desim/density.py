@@ -1,7 +1,7 @@
 """Importance densities φ of the coverage cost, eq. (2), and their moments over cells.
 
 Every density gives, for a convex polygon ``V`` and a reference point ``a``, the three
-moments the coverage kernels need (seed Section II.B-C, DESIGN 3.1)::
+moments the coverage kernels need (seed Section II.B-C, docs/reading.md 3.1)::
 
     mass  = ∫_V φ(q) dq                 (the cell's weight)
     first = ∫_V (q - a) φ(q) dq         (centroid C_V = a + first / mass)

@@ -1,4 +1,4 @@
-"""Self-monitoring by the sign test on the distance to goal (seed Section V, DESIGN 3.5).
+"""Self-monitoring by the sign test on the distance to goal (seed Section V, docs/reading.md 3.5).
 
 Every sampling period a vehicle pushes its distance to goal d_i (the flow path length
 S_i of Section V.B, or the Euclidean distance) into a window of N + 1 samples and counts
@@ -56,7 +56,7 @@ class DetectorConfig(BaseModel):
 
 
 def sign_test_pvalue(k, n: int):
-    """One-sided sign-test p-value p = Pr(K <= k), K ~ B(n, 1/2) (DESIGN 3.5).
+    """One-sided sign-test p-value p = Pr(K <= k), K ~ B(n, 1/2) (docs/reading.md 3.5).
 
     Equals the regularized incomplete beta I_{1/2}(n - k, k + 1) for k < n, and 1 at k = n.
 
@@ -175,7 +175,7 @@ class SignTestDetector:
         return self._table[0]
 
     def update(self, t: float, distance: float) -> DetectorSample:
-        """Push one sample and decide (DESIGN 3.5).
+        """Push one sample and decide (docs/reading.md 3.5).
 
         Parameters
         ----------

@@ -1,6 +1,6 @@
 """`simulate`: build a world from a scenario, run its processes, return its tables.
 
-The result holds the DESIGN section 5 tables in memory (pandas DataFrames): one `runs`
+The result holds the docs/reading.md 5 tables in memory (pandas DataFrames): one `runs`
 row, `events`, `timeseries`, `detector` and `messages`.  Writing them to Parquet is the
 job of the layer above (`scenarios.dataset`), so notebooks and tests can simulate
 without touching the disk.
@@ -99,7 +99,7 @@ def simulate(
     seed : overrides ``scenario.seed``; ignored when ``seed_sequence`` is given (sweeps
         pass run r's ``SeedSequence(root, spawn_key=(r,))``).
     baseline : when the help protocol is on, also run the same seed with it off and
-        report ``no_help_final_cost`` (DESIGN 5).
+        report ``no_help_final_cost`` (docs/reading.md 5).
     help_enabled : False runs the no-help baseline itself.
     """
     if not isinstance(scenario, Scenario):
@@ -147,7 +147,7 @@ def simulate(
     run["n_events"] = len(frames["events"])
     run["wall_s"] = time.perf_counter() - t0
     run["error"] = None
-    # Flattened parameters under their dotted names (DESIGN 5: `network.loss`, ...).
+    # Flattened parameters under their dotted names (docs/reading.md 5: `network.loss`, ...).
     run.update({k: v for k, v in scenario.flat().items() if k not in _IDENTITY})
     return RunResult(
         run=run,
@@ -160,7 +160,7 @@ def simulate(
 
 
 def no_help_final_cost(scenario: Scenario, seq: np.random.SeedSequence, run_id: int = 0) -> float:
-    """Final cost of the run with the help protocol off: the baseline of DESIGN 5.
+    """Final cost of the run with the help protocol off: the baseline of docs/reading.md 5.
 
     Only the cost is kept, so the run records no timeseries or detector rows and builds no
     tables: observing the world does not move it (motion is stepped on demand, and

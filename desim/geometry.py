@@ -1,6 +1,6 @@
 """Exact coverage geometry: bounded Voronoi cells, neighbours, moments and the eq. (5) terms.
 
-Seed Sections II-III, DESIGN 3.1 and 3.3. Q is a convex polygon (default the unit square),
+Seed Sections II-III, docs/reading.md 3.1, 3.3. Q is a convex polygon (default the unit square),
 ``P (n, 2)`` the positions, ``I`` the active index set. All functions are pure numpy/scipy.
 
 * ``V_i(P, I)`` (eq. 1) is Q clipped by one bisector half-plane per competing generator.
@@ -12,7 +12,7 @@ Seed Sections II-III, DESIGN 3.1 and 3.3. Q is a convex polygon (default the uni
   ``N_i`` (frontiers shorter than ``1e-9 diam(Q)`` count as points).
 * :func:`tessellate` returns cells, masses, centroids and per-cell costs (eq. 2) in one
   pass; densities come from :mod:`desim.density`.
-* :func:`move_cost_terms` evaluates the two lines of eq. (5) (DESIGN 3.3), ``exact`` or
+* :func:`move_cost_terms` evaluates the two lines of eq. (5) (docs/reading.md 3.3), ``exact`` or
   ``local`` (the neighbour sets the agents actually know).
 
 Polygons are float arrays ``(k, 2)``, counter-clockwise, no repeated closing vertex; an
@@ -618,7 +618,7 @@ def _target(target: object, reg: _Region) -> tuple[float, float]:
 def _eq5_lines(
     pts: np.ndarray, reg: _Region, dens: Density, i: int, tgt: tuple[float, float], K: np.ndarray
 ) -> tuple[float, float]:
-    """(line1, line2) of eq. (5) with generator set K (which contains i); see DESIGN 3.3.
+    """(line1, line2) of eq. (5) with generator set K (which contains i); see docs/reading.md 3.3.
 
     With V = V_i(P, K), V' = V_i(P', K), W = V ∩ V' and ψ_{K\\i} integrated cell by cell
     over V_k(P, K \\ {i}):  line1 = ∫_{V'} ψ(q,p') - ∫_{V'} ψ_{K\\i} + ∫_W ψ_{K\\i}  and
@@ -718,7 +718,7 @@ def move_cost_terms(
     scope: str = "exact",
     active: object = None,
 ) -> MoveCostTerms:
-    """Both lines of eq. (5) for helper ``i`` moving to ``target`` (DESIGN 3.3).
+    """Both lines of eq. (5) for helper ``i`` moving to ``target`` (docs/reading.md 3.3).
 
     scope="exact": both lines use K = I, so ``delta == J(P', I) - J(P, I)``.
     scope="local": ``j`` = owner of the target in ``V(P, I \\ {i})``; line 1 (by j) uses
@@ -752,7 +752,7 @@ def move_cost_terms(
 def project_outside_discs(point: object, centres: object, radii: object) -> np.ndarray:
     """Nearest point to ``point (2,)`` outside every open disc ``(centres (m, 2), radii (m,))``.
 
-    DESIGN 3.1: a goal inside a static obstacle is moved to the obstacle's boundary. A point
+    docs/reading.md 3.1: a goal inside a static obstacle moves to the obstacle's boundary. A point
     already outside (or on a boundary) is returned unchanged. With overlapping discs the
     answer is the nearest point of the boundary of their union: a radial projection onto
     one circle or an intersection point of two circles. A point at a disc's exact centre is

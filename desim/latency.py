@@ -1,4 +1,4 @@
-"""Per-message latency distributions of the asynchronous channel (DESIGN sections 1 and 4).
+"""Per-message latency distributions of the asynchronous channel (docs/reading.md 4).
 
 The seed (Section IV) only says agents "can send each other structured messages"; it
 names no delay model.  A message's delay is drawn independently per message (and per

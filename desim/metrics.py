@@ -1,4 +1,4 @@
-"""Outcome figures of one run for its `runs` row (DESIGN 5): detection and messages.
+"""Outcome figures of one run for its `runs` row (docs/reading.md 5): detection and messages.
 
 Ground truth for the detector (seed Section V): an injected ``navigation`` or ``stuck``
 fault is a real blockage from its start to its end; so is a planner trap (the flow
@@ -29,7 +29,7 @@ if TYPE_CHECKING:
 
 __all__ = ["REACHED", "detection_outcomes", "monitor_outcomes", "protocol_outcomes", "run_outcomes"]
 
-#: Situations the invariant monitor counts (issue 8: which cases did a sweep exercise?),
+#: Situations the invariant monitor counts (which cases did a sweep exercise?),
 #: as `runs` columns ``reached_<name>``; a fixed list keeps every shard's schema equal.
 REACHED = (
     "DeclinePending",

@@ -1,6 +1,6 @@
 """Navigation function and the length of its gradient-flow path (seed Sections II.D, V.B).
 
-The seed's formula is garbled in the extracted text; DESIGN 3.2 fixes the reading we use,
+The seed's formula is garbled in the extracted text; docs/reading.md 3.2 fixes the reading we use,
 the Tanner / Koditschek-Rimon form with range [0, 1]::
 
     η(q)  = γ / (γ^k + β)^(1/k),         γ = ||q - goal||²,   β = Π_j β_j
@@ -69,7 +69,7 @@ _CRIT_EPS2 = 1e-24  # ||G||² below this fraction of its parts' scale: a critica
 
 
 class NavigationConfig(BaseModel):
-    """Parameters of the navigation function (DESIGN 3.2) and of its flow integration."""
+    """Parameters of the navigation function (docs/reading.md 3.2) and of its flow integration."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
@@ -213,7 +213,7 @@ def _terms(q: np.ndarray, goal: np.ndarray, c: np.ndarray, rho: np.ndarray, k: f
 
 
 def eta(q, goal, centres, radii, k: float, d: float) -> float | np.ndarray:
-    """Navigation function η(q) of DESIGN 3.2 (seed Section II.D).
+    """Navigation function η(q) of docs/reading.md 3.2 (seed Section II.D).
 
     Parameters
     ----------
@@ -244,7 +244,7 @@ def eta(q, goal, centres, radii, k: float, d: float) -> float | np.ndarray:
 
 
 def eta_gradient(q, goal, centres, radii, k: float, d: float) -> np.ndarray:
-    """Analytic gradient ∇η(q) (DESIGN 3.2); arguments as in :func:`eta`.
+    """Analytic gradient ∇η(q) (docs/reading.md 3.2); arguments as in :func:`eta`.
 
     Returns
     -------

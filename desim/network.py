@@ -1,4 +1,4 @@
-"""Asynchronous, lossy message channel between vehicles (seed Section IV; DESIGN 1, 4, 5).
+"""Asynchronous, lossy message channel between vehicles (seed Section IV; docs/reading.md 4-5).
 
 The seed assumes "agents can send each other structured messages" and adds timeouts to
 the help protocol "should a message be lost".  This module supplies the adversary those
@@ -67,7 +67,7 @@ __all__ = [
     "receive",
 ]
 
-#: Every fate a record can have (``messages.fate`` column, DESIGN section 5).
+#: Every fate a record can have (``messages.fate`` column, docs/reading.md 5).
 FATES: tuple[str, ...] = (
     "delivered",
     "duplicated",
@@ -415,7 +415,7 @@ class Channel:
         return self._graph
 
     def records(self) -> list[dict[str, Any]]:
-        """The ``messages`` table rows (DESIGN section 5), in (message_id, copy) order."""
+        """The ``messages`` table rows (docs/reading.md 5), in (message_id, copy) order."""
         rid = self.run_id
         return [
             {"run_id": rid, **dict(zip(_COLUMNS, (*m, t, f), strict=True))}

@@ -2,7 +2,7 @@
 
 These are the building blocks of the bounded Voronoi cells of eq. (1) (a cell is the region
 Q clipped by one half-plane per competing generator) and of the closed-form integrals used
-for a uniform density in eq. (2) (DESIGN 3.1); :func:`voronoi_flat` builds all cells at
+for a uniform density in eq. (2) (docs/reading.md 3.1); :func:`voronoi_flat` builds all cells at
 once from one Delaunay triangulation. desim.geometry is the public, validated API on top.
 Two flavours of each kernel exist:
 

@@ -4,7 +4,7 @@ One SimPy process per vehicle reads its inbox with "a message or the next timer,
 whichever first" (:func:`desim.network.receive`, which cancels the pending get so a
 timeout never swallows the next message).  It
 
-* updates the vehicle's knowledge from position :class:`Beacon` s (DESIGN 3.6, issue 4);
+* updates the vehicle's knowledge from position :class:`Beacon` s (docs/reading.md 3.6);
 * feeds the pure help FSM (:mod:`protocol`) its events: protocol messages (with the
   locally computed eq. (5) term attached), timer expiries, and the local events the
   detector and the planner post into the same inbox (fault / recovery detected,

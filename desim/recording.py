@@ -1,7 +1,7 @@
 """Trace recording: events, timeseries and detector samples of one run, and its digest.
 
 Rows are appended to plain lists during the run (cheap) and turned into pandas DataFrames
-with fixed column orders and dtypes at the end (DESIGN section 5), so every run of every
+with fixed column orders and dtypes at the end (docs/reading.md 5), so every run of every
 scenario has the same schema and Parquet shards of a sweep concatenate.
 
 The *event digest* is a SHA-256 over the events table in a canonical text form (floats

@@ -1,4 +1,4 @@
-"""Named, independent random streams derived from one run seed (DESIGN section 4).
+"""Named, independent random streams derived from one run seed (docs/reading.md 4).
 
 A run's randomness comes from one :class:`numpy.random.SeedSequence`.  Every concern
 (initial positions, fault draws, the network, measurement noise, each vehicle) gets its

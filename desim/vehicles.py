@@ -249,7 +249,7 @@ def clamp_to_region(pos: np.ndarray, normals: np.ndarray, offsets: np.ndarray) -
     """Project points outside a convex region back onto it (in place).
 
     The region is ``{q : normals @ q <= offsets}`` (m half-planes).  Vehicles never leave Q
-    (DESIGN 3.2); the planner keeps plans inside, this only removes numerical overshoot,
+    (docs/reading.md 3.2); the planner keeps plans inside, this only removes numerical overshoot,
     by repeated projection on violated half-planes (exact for one violated edge, and a
     few passes converge at corners).
     """

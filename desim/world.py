@@ -445,7 +445,7 @@ class World:
 
     # ------------------------------------------------------------------- faults
     def apply_fault(self, i: int, kind: str, start: bool) -> None:
-        """Inject (start=True) or clear a fault of vehicle i (seed VI.A, DESIGN 3.6)."""
+        """Inject (start=True) or clear a fault of vehicle i (seed VI.A, docs/reading.md 3.6)."""
         self.sync()  # steps due so far ran with the old fault state
         if kind == "total":
             self.alive[i] = not start
@@ -480,7 +480,7 @@ class World:
         self.rec.sample(rows)
 
     def record_violation(self, v) -> None:  # v: protocol.invariants.Violation
-        """An invariant violation as an event (DESIGN 5: kind ``violation``)."""
+        """An invariant violation as an event (docs/reading.md 5: kind ``violation``)."""
         self.rec.event(
             v.t, v.vehicle, "violation", trigger=v.property, episode=v.episode, detail=v.detail
         )

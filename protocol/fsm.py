@@ -20,7 +20,7 @@ Event kinds: the message class names, ``FaultDetected``, ``RecoveryDetected``,
 
 Two variants live side by side:
 
-- ``PAPER``: the seed as written (DESIGN 3.4).  It never looks at episode ids or at
+- ``PAPER``: the seed as written (docs/reading.md 3.4).  It never looks at episode ids or at
   who sent an Accept/Decline/Offer, moves on after a reply timeout, and heads for
   p* as soon as it sends Accept: a late Accept therefore can put two vehicles on
   one point.  That is a finding, not something to fix here.

@@ -1,4 +1,4 @@
-"""The ``desim`` command line (DESIGN 5b).
+"""The ``desim`` command line (docs/reading.md 5b).
 
 Exit status: 0 success; 1 a check found violations or a replay diverged; 2 bad input
 (a one-line message on stderr naming the field and the value; nothing written); 3 an

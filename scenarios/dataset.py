@@ -1,4 +1,4 @@
-"""Parquet dataset writing, atomic and idempotent (DESIGN section 5).
+"""Parquet dataset writing, atomic and idempotent (docs/reading.md 5).
 
 Layout of a dataset directory ``DIR``::
 

@@ -1,4 +1,4 @@
-"""Replay one stored run and prove it reproduces (issue 7, item 4; DESIGN section 4).
+"""Replay one stored run and prove it reproduces (docs/reading.md 4).
 
 ``replay(DIR, RUN_ID)`` rebuilds the run's scenario from the dataset alone (a sweep's
 ``sweep.json`` base scenario plus the run's ``plan.parquet`` parameters, or a ``desim run``

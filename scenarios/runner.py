@@ -1,4 +1,4 @@
-"""The sweep runner: local processes or Dask, chunked, crash-safe, resumable (issue 7).
+"""The sweep runner: local processes or Dask, chunked, crash-safe, resumable (docs/reading.md 5).
 
 A sweep's plan (:mod:`scenarios.sweep`) is cut into chunks of contiguous run ids.  A
 worker runs one chunk and returns its five tables already encoded as zstd Parquet bytes;

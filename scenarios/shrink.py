@@ -1,6 +1,6 @@
-"""Shrink a run that violated a protocol invariant to a minimal counterexample (issue 8.4).
+"""Shrink a run that violated a protocol invariant to a minimal counterexample.
 
-Faults and network events are data (DESIGN 3.6), so a violating run can be reduced like
+Faults and network events are data (docs/reading.md 3.6), so a violating run can be reduced like
 a failing test input: :func:`shrink` re-simulates candidate scenarios with the stored
 run's own seed sequence and keeps a candidate iff it still violates **the same
 property** (``runs.violations_<property> > 0``, a run that raises counts as not

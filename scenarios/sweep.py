@@ -1,4 +1,4 @@
-"""Monte Carlo sweep specs and their plans (issue 7; DESIGN sections 4 and 5).
+"""Monte Carlo sweep specs and their plans (docs/reading.md 4-5).
 
 A sweep spec is a TOML document validated into :class:`SweepSpec`: a base scenario (a
 built-in name or a path, relative to the spec file, plus ``set`` overrides), factors,
@@ -18,7 +18,7 @@ so ``replications`` is the number of runs (and of draws) per grid point::
     detector.alpha = { dist = "log-uniform", low = 0.01, high = 0.1 }
 
 Run ``r`` (``r = point * replications + replicate``) uses
-``SeedSequence(root, spawn_key=(r,))`` (DESIGN 4).  Its plan-time draws come from
+``SeedSequence(root, spawn_key=(r,))`` (docs/reading.md 4).  Its plan-time draws come from
 children of its ``"swarm"`` stream (key ``(r, STREAM_IDS["swarm"], ...)``), which no
 engine stream uses, so drawing parameters never shifts the simulation's randomness.  The
 plan (run id, point, replicate, parameters as canonical JSON, chunk) is fixed and every
@@ -374,7 +374,7 @@ class RecordingSpec(_Frozen):
 
 
 class SweepSpec(_Frozen):
-    """A validated sweep specification (issue 7, item 1)."""
+    """A validated sweep specification."""
 
     name: str = "sweep"
     description: str = ""

@@ -1,4 +1,4 @@
-"""Knowledge from position beacons over the channel (issue 4, items 4-5)."""
+"""Knowledge from position beacons over the channel."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Densities φ and their polygon moments (eq. 2, Section II.C, DESIGN 3.1).
+"""Densities φ and their polygon moments (eq. 2, Section II.C, docs/reading.md 3.1).
 
 References: shapely (areas, centroids), closed forms for rectangles (products of 1-D
 normal integrals), scipy's adaptive ``dblquad`` on triangles, scipy.stats for the pdf.

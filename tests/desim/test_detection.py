@@ -1,4 +1,4 @@
-"""Self-monitoring in the engine (seed Section V, VI.A.1; issue 5): detection latency,
+"""Self-monitoring in the engine (seed Section V, VI.A.1): detection latency,
 no alarm at the goal, path length vs Euclidean distance, noise vs dead-band, and the
 `runs` figures agreeing with the events."""
 

@@ -1,4 +1,4 @@
-"""The fault schedule as data (seed VI.A, DESIGN 3.6): time- and waypoint-triggered
+"""The fault schedule as data (seed VI.A, docs/reading.md 3.6): time- and waypoint-triggered
 faults (:class:`desim.config.FaultConfig`), and the world's waypoint operations."""
 
 from __future__ import annotations

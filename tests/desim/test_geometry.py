@@ -1,4 +1,4 @@
-"""Bounded Voronoi cells, neighbours, moments and cost (seed Section II, DESIGN 3.1).
+"""Bounded Voronoi cells, neighbours, moments and cost (seed Section II, docs/reading.md 3.1).
 
 References are independent of the implementation: shapely for areas, unions and
 containment; brute-force nearest-generator assignment on grids for cells, J and

@@ -1,4 +1,4 @@
-"""The help protocol in the engine (seed Section IV, VI.A.2; issue 6): Figure 5, the
+"""The help protocol in the engine (seed Section IV, VI.A.2): Figure 5, the
 eq. (5) acceptance rule, the MovingToWaypoint oscillation, and bounded episodes."""
 
 from __future__ import annotations

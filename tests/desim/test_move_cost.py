@@ -1,4 +1,4 @@
-"""The cost criterion of eq. (5) (seed Section III, DESIGN 3.3): the seed's claims, checked.
+"""The cost criterion of eq. (5) (seed III, docs/reading.md 3.3): the seed's claims, checked.
 
 (a) exact scope: line1 - line2 == J(P', I) - J(P, I).                        -> holds
 (b) local scope never below exact (never accepts a worse position).          -> FALSE
@@ -67,7 +67,7 @@ def test_a_exact_scope_is_the_cost_difference(mv, kind):
 
 
 def brute_lines(P, i, target, K, m=500):
-    """Both lines of eq. (5) on an m x m grid, from the definition (DESIGN 3.3).
+    """Both lines of eq. (5) on an m x m grid, from the definition (docs/reading.md 3.3).
 
     The integrands jump by ψ_{K\\i} across the boundary of V (resp. V'), so the midpoint
     rule converges like O(1/m): ~2.5e-5 at m = 500, 1e-5 at m = 1000 (measured).

@@ -1,4 +1,4 @@
-"""Tests of desim.navigation: η (DESIGN 3.2), its gradient, and the flow path (seed V.B)."""
+"""desim.navigation: η (docs/reading.md 3.2), its gradient, and the flow path (seed V.B)."""
 
 from __future__ import annotations
 

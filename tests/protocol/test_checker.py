@@ -83,7 +83,7 @@ def test_one_requester_is_safe_under_recovery_helper_faults_and_more_helpers(var
 
 
 def test_paper_lets_a_late_accept_put_two_vehicles_on_one_point():
-    """Finding: the seed's protocol, read literally, double-assigns p* (DESIGN 3.4)."""
+    """Finding: the seed's protocol, read literally, double-assigns p* (docs/reading.md 3.4)."""
     report = explore("paper")
     assert report.exit_code == 1
     assert set(report.counts) == {"double_assignment", "double_assignment_across_episodes",

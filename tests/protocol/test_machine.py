@@ -2,7 +2,7 @@
 
 Each case gives a start state, an event, the row it must hit (index in the
 (state, event) entry), the states the step passes and the actions it emits, as
-read from the seed's Figure 2 / DESIGN 3.4 (paper) and our hardened and robust designs
+read from the seed's Figure 2 / docs/reading.md 3.4 (paper) and our hardened and robust designs
 (docs/protocol.md); the
 expectations are not read back from the tables.  A separate test checks that
 the cases cover every row of every table.

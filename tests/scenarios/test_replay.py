@@ -1,4 +1,4 @@
-"""Replay (issue 7, item 4): stored runs reproduce bit for bit; tampering is caught and
+"""Replay: stored runs reproduce bit for bit; tampering is caught and
 the first divergence printed; `desim run` directories replay too; bad input exits 2."""
 
 from __future__ import annotations

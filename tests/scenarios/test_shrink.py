@@ -1,4 +1,4 @@
-"""Shrinking violating runs (issue 8.4): ddmin, the planted counterexample, the CLI."""
+"""Shrinking violating runs: ddmin, the planted counterexample, the CLI."""
 
 from __future__ import annotations
 

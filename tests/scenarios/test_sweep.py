@@ -1,4 +1,4 @@
-"""Sweeps (issue 7): plan determinism, engines agree, crash safety and resume, error runs,
+"""Sweeps: plan determinism, engines agree, crash safety and resume, error runs,
 bad specs.  Every sweep uses a tiny scenario (3 random vehicles, 3 s) to stay fast."""
 
 from __future__ import annotations
