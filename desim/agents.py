@@ -19,7 +19,6 @@ import simpy
 from desim.world import World
 
 __all__ = [
-    "beacon_process",
     "fault_process",
     "sampler_process",
     "sensing_process",
@@ -98,19 +97,6 @@ def waypoint_fault_process(env: simpy.Environment, world: World, k: int) -> Proc
     if f.duration is not None:
         yield env.timeout(f.duration)
         world.apply_fault(f.vehicle, f.kind, False)
-
-
-def beacon_process(env: simpy.Environment, world: World, i: int, phase: float) -> Proc:
-    """Broadcast vehicle i's position every beacon period (knowledge mode ``beacons``)."""
-    from desim.radio import Beacon
-
-    period = world.sc.sensing.beacon_period
-    if phase > 0:
-        yield env.timeout(phase)
-    while True:
-        if world.alive[i] and world.channel is not None:
-            world.channel.broadcast(i, Beacon(i, float(world.pos[i, 0]), float(world.pos[i, 1])))
-        yield env.timeout(period)
 
 
 def phases(world: World) -> np.ndarray:

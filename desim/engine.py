@@ -53,22 +53,9 @@ def build_world(
     scenario: Scenario, seq: np.random.SeedSequence, run_id: int = 0, help_enabled: bool = True
 ) -> World:
     """A world with every process of the run started, in vehicle id order."""
-    world = World(scenario, Streams(seq), run_id=run_id)
-    env = world.env
     needs_channel = scenario.sensing.knowledge == "beacons" or (help_enabled and scenario.help)
-    world.channel = None
-    if needs_channel:
-        from desim.network import Channel
-
-        world.channel = Channel(
-            env,
-            scenario.network,
-            world.streams.get("network"),
-            world.n,
-            positions=lambda: world.pos,
-            alive=lambda v: bool(world.alive[v]),
-            run_id=run_id,
-        )
+    world = World(scenario, Streams(seq), run_id=run_id, network=needs_channel)
+    env = world.env
     ph = agents.phases(world)
     env.process(agents.fault_process(env, world))
     for i in range(world.n):

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Generator
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -37,7 +38,7 @@ from protocol.rtt import RttEstimator
 if TYPE_CHECKING:
     from desim.world import World
 
-__all__ = ["Beacon", "LocalEvent", "ProtocolDriver", "start_radio"]
+__all__ = ["Beacon", "LocalEvent", "ProtocolDriver", "beacon_process", "start_radio"]
 
 
 @dataclass(frozen=True)
@@ -292,18 +293,31 @@ class _MonitorTap:
                 w.record_violation(v)
 
 
+def beacon_process(
+    env: simpy.Environment, world: World, i: int, phase: float
+) -> Generator[simpy.Event, object, None]:
+    """Broadcast vehicle i's position every beacon period (knowledge mode ``beacons``)."""
+    period = world.sc.sensing.beacon_period
+    if phase > 0:
+        yield env.timeout(phase)
+    while True:
+        if world.alive[i] and world.channel is not None:
+            world.channel.broadcast(i, Beacon(i, float(world.pos[i, 0]), float(world.pos[i, 1])))
+        yield env.timeout(period)
+
+
 def start_radio(
     env: simpy.Environment, world: World, phases: np.ndarray, help_enabled: bool
 ) -> None:
     """Start each vehicle's radio (and beacon loop in ``beacons`` mode), in id order."""
-    from desim.agents import beacon_process
-
     drivers = [ProtocolDriver(world, i, help_enabled) for i in range(world.n)]
-    world.drivers = drivers
+    monitor = None
     if help_enabled:
         from protocol.invariants import Monitor
 
-        world.monitor = Monitor(world.sc.protocol, margin=world.sc.timing.sensing_period)
+        monitor = Monitor(world.sc.protocol, margin=world.sc.timing.sensing_period)
+    world.attach_radio(drivers, monitor)
+    if monitor is not None:
         world.channel.observe(_MonitorTap(world))
 
     def on_local(vehicle: int, kind: str) -> None:

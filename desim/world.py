@@ -82,7 +82,9 @@ def initial_positions(scenario: Scenario, rng: np.random.Generator) -> np.ndarra
 class World:
     """True state and operations of one run (see module docstring)."""
 
-    def __init__(self, scenario: Scenario, streams: Streams, run_id: int = 0) -> None:
+    def __init__(
+        self, scenario: Scenario, streams: Streams, run_id: int = 0, network: bool = False
+    ) -> None:
         self.sc = scenario
         self.env = simpy.Environment()
         self.streams = streams
@@ -136,8 +138,20 @@ class World:
         self.waypoints_set = 0  # how often the protocol redirected a vehicle
         self._waypoint_events: list[simpy.Event | None] = [None] * n  # waypoint_event
         self.channel = None  # desim.network.Channel when the run uses the network
-        self.monitor = None  # protocol invariant monitor, when enabled
-        self.drivers: list = []
+        self.monitor = None  # protocol invariant monitor, when enabled (attach_radio)
+        self.drivers: list = []  # one desim.radio.ProtocolDriver per vehicle (attach_radio)
+        if network:
+            from desim.network import Channel
+
+            self.channel = Channel(
+                self.env,
+                scenario.network,
+                streams.get("network"),
+                n,
+                positions=lambda: self.pos,
+                alive=lambda v: bool(self.alive[v]),
+                run_id=run_id,
+            )
         # Small fleets sense on Python floats (desim.sensing: numpy's per-call overhead
         # was most of a tick); the region was validated by the scenario model.
         self._small = (
@@ -152,6 +166,18 @@ class World:
         )  # fmt: skip
         self._exact = scenario.sensing.knowledge == "oracle" and scenario.sensing.noise_sigma == 0
         self.horizon = plan_horizon(scenario)
+
+    def attach_radio(self, drivers: list, monitor: object | None) -> None:
+        """The radio's per-vehicle protocol drivers and the run's invariant monitor.
+
+        Called once by :func:`desim.radio.start_radio`, before the run starts; the world
+        only reads them (waypoint reports, violation events).
+        """
+        if self.channel is None:
+            raise RuntimeError(f"run {self.run_id}: a radio needs the world's channel")
+        if self.drivers:
+            raise RuntimeError(f"run {self.run_id}: the radio is attached already")
+        self.drivers, self.monitor = drivers, monitor
 
     # ------------------------------------------------------------------- motion
     @property
