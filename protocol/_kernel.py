@@ -21,12 +21,16 @@ the tests check that both give the same counts on every configuration they explo
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
 
 from protocol.properties import CHECKED
 from protocol.properties import acts as _acts
+
+if TYPE_CHECKING:
+    from protocol.checker import Explorer
 
 __all__ = ["Tables", "bfs", "tabulate"]
 
@@ -83,7 +87,7 @@ class Tables:
     reached_eid: int
 
 
-def tabulate(ex) -> Tables:
+def tabulate(ex: Explorer) -> Tables:
     """Close the Explorer's local space and turn it into tables (pure Python).
 
     Every local state reachable from the initial ones under any event of the model's
@@ -169,11 +173,11 @@ def tabulate(ex) -> Tables:
     P = len(perms)
     ren_state = np.zeros((P, K), np.int32)
     ren_item = np.zeros((P, I), np.int32)
-    for p, perm in enumerate(perms):
+    for pi, perm in enumerate(perms):
         for k in range(K):
-            ren_state[p, k] = k if p == 0 else sp.rename_state(perm, k)
+            ren_state[pi, k] = k if pi == 0 else sp.rename_state(perm, k)
         for it in range(I):
-            ren_item[p, it] = it if p == 0 else sp.rename_item(perm, it)
+            ren_item[pi, it] = it if pi == 0 else sp.rename_item(perm, it)
     if len(sp.states) != K or len(sp.items) != I:
         raise RuntimeError("the local space grew while it was tabulated")
     return Tables(

@@ -42,7 +42,7 @@ from protocol.messages import (
     TimerFired,
     WaypointReached,
 )
-from protocol.properties import heading, step_findings
+from protocol.properties import Heading, heading, step_findings
 
 __all__ = ["J_DRIFT", "J_IJ", "J_JI", "POINTS", "LocalSpace", "Model", "point_of"]
 
@@ -138,7 +138,7 @@ class LocalSpace:
         # event it would detect, its heading (or None), whether it is faulty
         self.timers: list[tuple[tuple[str, int], ...]] = []
         self.fault: list[int] = []
-        self.heading: list[tuple | None] = []
+        self.heading: list[Heading | None] = []
         self.faulty: list[bool] = []
         self.items: list[tuple[int, Message]] = []
         self._iid: dict[tuple[int, Message], int] = {}
@@ -192,7 +192,7 @@ class LocalSpace:
             self.fault.append(self.eid(FaultDetected(self._fault_point(s, h))))
         return k
 
-    def _fault_point(self, s: MachineState, h: tuple | None) -> tuple[float, float]:
+    def _fault_point(self, s: MachineState, h: Heading | None) -> tuple[float, float]:
         own = self.model.own_point(s.vehicle)
         if self.model.points != "driver":
             return own
@@ -262,9 +262,9 @@ class LocalSpace:
         try:
             s2, actions, transitions = step(s, event, self.cfg, self.var)
         except ProtocolError:
-            out = (k, (), (self.NOOP_FLAG,))
-            self.memo[key] = out
-            return out
+            noop: tuple[int, tuple[int, ...], tuple[str, ...]] = (k, (), (self.NOOP_FLAG,))
+            self.memo[key] = noop
+            return noop
         sends: list[int] = []
         for a in actions:
             if isinstance(a, Send):
@@ -274,7 +274,11 @@ class LocalSpace:
                 else:
                     sends.append(self.iid(m.dst, m))
         found = step_findings(self.var, s.vehicle, s, event, actions, transitions)
-        out = (self.sid(s2), tuple(sends), tuple(f.property for f in found))
+        out: tuple[int, tuple[int, ...], tuple[str, ...]] = (
+            self.sid(s2),
+            tuple(sends),
+            tuple(f.property for f in found),
+        )
         self.memo[key] = out
         self.transitions[key] = tuple((t.from_state, t.to_state, t.trigger) for t in transitions)
         return out
@@ -393,14 +397,14 @@ class LocalSpace:
         return out
 
 
-def _ren_ep(e: int | None, perm: tuple[int, ...]) -> int | None:
-    if e is None:
-        return None
+def _ren_ep(e: int, perm: tuple[int, ...]) -> int:
     owner, count = divmod(e, EPISODE_STRIDE)
     return perm[owner] * EPISODE_STRIDE + count
 
 
-def _ren_point(p: tuple[float, float] | None, perm: tuple[int, ...], model: Model):
+def _ren_point(
+    p: tuple[float, float] | None, perm: tuple[int, ...], model: Model
+) -> tuple[float, float] | None:
     if p is None:
         return None
     for v in range(model.n):
@@ -412,18 +416,20 @@ def _ren_point(p: tuple[float, float] | None, perm: tuple[int, ...], model: Mode
 
 def _rename_message(m: Message, perm: tuple[int, ...], model: Model) -> Message:
     if isinstance(m, Request):
-        return Request(perm[m.src], _ren_point(m.p_star, perm, model), _ren_ep(m.episode, perm))
+        point = _ren_point(m.p_star, perm, model)
+        assert point is not None  # a Request always names a point
+        return Request(perm[m.src], point, _ren_ep(m.episode, perm))
     return replace(m, src=perm[m.src], dst=perm[m.dst], episode=_ren_ep(m.episode, perm))
 
 
 def _rename_state(s: MachineState, perm: tuple[int, ...], model: Model) -> MachineState:
-    def v(x):
+    def v(x: int | None) -> int | None:
         return None if x is None else perm[x]
 
     return replace(
         s,
         vehicle=perm[s.vehicle],
-        episode=_ren_ep(s.episode, perm),
+        episode=None if s.episode is None else _ren_ep(s.episode, perm),
         p_star=_ren_point(s.p_star, perm, model),
         peer=v(s.peer),
         # candidates keep their order: it is the order the Offers go out in

@@ -42,6 +42,7 @@ from array import array
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
+from typing import Any
 
 import networkx as nx
 
@@ -53,6 +54,7 @@ from protocol.machine import initial_state
 from protocol.properties import (
     CHECKED,
     PROPERTIES,
+    Finding,
     orphan_candidates,
     orphan_findings,
     pair_findings,
@@ -64,7 +66,11 @@ __all__ = ["CHECKED", "CheckReport", "Counterexample", "Explorer", "explore", "r
 # A successor: (label, machines, net, env, flags as ((vehicle, properties), ...)).
 # label = (what, vehicle or item, outcome); env = faults left per vehicle, recoveries
 # left per vehicle, duplicates left.
-Succ = tuple[tuple, tuple[int, ...], tuple[int, ...], tuple[int, ...], tuple]
+Ids = tuple[int, ...]  # machines (local state ids), the net (item ids), budgets
+Label = tuple[str, int, "int | str"]
+Flags = tuple[tuple[int, tuple[str, ...]], ...]
+Succ = tuple[Label, Ids, Ids, Ids, Flags]
+Progress = Callable[[int, int, float], None] | None
 
 
 class Explorer:
@@ -85,8 +91,8 @@ class Explorer:
         )
         self.budget = tuple(model.episode_budget(v) for v in range(self.n))
         self.perms = self._perms() if symmetry else [tuple(range(self.n))]
-        self._facts: dict[tuple[int, ...], tuple[list, list]] = {}
-        self._heads: dict[tuple[int, ...], tuple[tuple[int, ...], tuple]] = {}
+        self._facts: dict[Ids, tuple[list[Finding], list[tuple[int, int, int]]]] = {}
+        self._heads: dict[Ids, tuple[Ids, tuple[Ids, ...]]] = {}
         # the local steps the exploration itself took (the dead-message closure takes
         # others): their transitions are the coverage report
         self.taken: set[tuple[int, int]] | None = set()
@@ -99,7 +105,7 @@ class Explorer:
         point mode the pair {0, 1} only with each other).
         """
         m = self.model
-        groups: dict[tuple, list[int]] = {}
+        groups: dict[tuple[object, ...], list[int]] = {}
         for v in range(m.n):
             part = (
                 "helper"
@@ -149,7 +155,7 @@ class Explorer:
         machines = tuple(self.sp.sid(initial_state(v, self.cfg)) for v in range(self.n))
         return machines, (), self.env0
 
-    def encode(self, machines, net, env) -> bytes:
+    def encode(self, machines: Ids, net: Ids, env: Ids) -> bytes:
         """The stored form: the least image under the symmetries, packed as bytes.
 
         Images are compared machines first, then budgets, then messages, so the
@@ -174,7 +180,7 @@ class Explorer:
         )
         return array("I", (*best, *tail)).tobytes()
 
-    def _least_head(self, machines, env):
+    def _least_head(self, machines: Ids, env: Ids) -> tuple[Ids, tuple[Ids, ...]]:
         """The least renamed (machines, budgets) and the permutations that give it."""
         n, sp = self.n, self.sp
         best = (*machines, *env)
@@ -194,14 +200,14 @@ class Explorer:
                 best_perms.append(perm)
         return best, tuple(best_perms)
 
-    def decode(self, key: bytes):
+    def decode(self, key: bytes) -> tuple[Ids, Ids, Ids]:
         flat = array("I", key).tolist()
         n = self.n
         return tuple(flat[:n]), tuple(flat[3 * n + 1 :]), tuple(flat[n : 3 * n + 1])
 
     # ---- one step of one machine
 
-    def _apply(self, machines, v: int, e: int, net: tuple[int, ...]):
+    def _apply(self, machines: Ids, v: int, e: int, net: Ids) -> tuple[Ids, Ids, tuple[str, ...]]:
         """Step machine ``v`` on event ``e``: new machines, new net, step flags."""
         sp = self.sp
         k = machines[v]
@@ -230,7 +236,7 @@ class Explorer:
         if sends:
             if self.prune:
                 dm, dst = sp.dead_memo, sp.item_dst
-                alive = []
+                alive: list[int] = []
                 for it in sends:
                     kd = machines[dst[it]]
                     d = dm.get((kd, it))
@@ -238,12 +244,12 @@ class Explorer:
                         d = sp.dead(kd, it)
                     if not d:
                         alive.append(it)
-                sends = alive
+                sends = tuple(alive)
             if sends:
                 net = tuple(sorted((*net, *sends)))
         return machines, net, flags
 
-    def successors(self, machines, net, env) -> Iterator[Succ]:
+    def successors(self, machines: Ids, net: Ids, env: Ids) -> Iterator[Succ]:
         """Every event enabled in a global state, with the state it leads to."""
         sp, n = self.sp, self.n
         last = -1
@@ -289,7 +295,7 @@ class Explorer:
 
     # ---- state properties (protocol.properties, evaluated on the interned states)
 
-    def state_findings(self, machines, net) -> list:
+    def state_findings(self, machines: Ids, net: Ids) -> list[Finding]:
         facts = self._facts.get(machines)
         if facts is None:
             states = [self.sp.states[k] for k in machines]
@@ -303,23 +309,23 @@ class Explorer:
             found = found + orphan_findings(self.var, self.cfg, states, cands, flying)
         return found
 
-    def waiting(self, machines) -> list[int]:
+    def waiting(self, machines: Ids) -> list[int]:
         return [
             v for v, k in enumerate(machines) if self.sp.states[k].role_state in self.var.waiting
         ]
 
     # ---- printable and replayable forms
 
-    def step_of(self, label: tuple, machines) -> TraceStep:
+    def step_of(self, label: Label, machines: Ids) -> TraceStep:
         what, x, outcome = label
         if what in ("lose", "dup", "deliver"):
             dst, m = self.sp.items[x]
-            return TraceStep(what, dst, m, outcome)
+            return TraceStep(what, dst, m, int(outcome))
         if what == "timer":
-            return TraceStep("timer", x, None, 0, outcome)
+            return TraceStep("timer", x, None, 0, str(outcome))
         return TraceStep(what, x, None, 0)
 
-    def show_state(self, machines, net) -> tuple[str, ...]:
+    def show_state(self, machines: Ids, net: Ids) -> tuple[str, ...]:
         sp = self.sp
         shown = ", ".join(f"{describe(sp.items[i][1])} to {sp.items[i][0]}" for i in net)
         return (*(show(sp.states[k]) for k in machines), f"in flight: [{shown}]")
@@ -418,18 +424,20 @@ def explore(
     ):
         if not isinstance(value, int) or isinstance(value, bool) or value < low:
             raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
-    for name, value, low in (
+    budgets: tuple[tuple[str, int | tuple[int, ...], int], ...] = (
         ("faults", faults, 0),
         ("recoveries", recoveries, 0),
         ("max_episodes", max_episodes, 1),
-    ):
-        values = value if isinstance(value, tuple) else (value,)
+    )
+    for name, budget, low in budgets:
+        values = budget if isinstance(budget, tuple) else (budget,)
         bad = not values or any(
             not isinstance(x, int) or isinstance(x, bool) or x < low for x in values
         )
-        if bad or (isinstance(value, tuple) and len(value) != requesters):
+        if bad or (isinstance(budget, tuple) and len(budget) != requesters):
             raise ValueError(
-                f"{name} must be an int >= {low} or one per requester ({requesters}), got {value!r}"
+                f"{name} must be an int >= {low} or one per requester ({requesters}), "
+                f"got {budget!r}"
             )
     if points not in POINTS:
         raise ValueError(f"points must be one of {list(POINTS)}, got {points!r}")
@@ -491,14 +499,14 @@ class Found:
     truncated: bool
     counts: dict[str, int]
     first: dict[str, int]  # property -> index of the first state (or the step's source)
-    parent: Sequence[int]
+    parent: Sequence[int]  # an int32 array in the compiled search
     key: Callable[[int], bytes]  # stored (canonical) form of state i
     seconds: float
     covered: frozenset[tuple[str, str, str]]
     graph: nx.DiGraph | None = None
 
 
-def _search_python(ex: Explorer, max_states: int, graph: bool, progress) -> Found:
+def _search_python(ex: Explorer, max_states: int, graph: bool, progress: Progress) -> Found:
     """Breadth-first search in Python: the reference the compiled one is held to."""
     t0 = time.perf_counter()
     order = [ex.encode(*ex.initial())]
@@ -548,12 +556,13 @@ def _search_python(ex: Explorer, max_states: int, graph: bool, progress) -> Foun
         G = nx.DiGraph()
         G.add_nodes_from(range(len(order)))
         G.add_edges_from(edges)
-    covered = frozenset(t for key in ex.taken for t in ex.sp.transitions.get(key, ()))
+    taken = ex.taken if ex.taken is not None else set()
+    covered = frozenset(t for key in taken for t in ex.sp.transitions.get(key, ()))
     return Found(len(order), n_edges, n_final, truncated, counts, first, parent,
                  order.__getitem__, time.perf_counter() - t0, covered, G)  # fmt: skip
 
 
-def _search_compiled(ex: Explorer, max_states: int, graph: bool, progress) -> Found:
+def _search_compiled(ex: Explorer, max_states: int, graph: bool, progress: Progress) -> Found:
     """The same search on tables, compiled (:mod:`protocol._kernel`)."""
     import numpy as np
 
@@ -621,7 +630,7 @@ def _search_compiled(ex: Explorer, max_states: int, graph: bool, progress) -> Fo
         for t in ex.sp.transitions.get((k, e), ())
     )  # fmt: skip
     return Found(n_states, int(state[2]), int(state[3]), bool(state[4]), counts_d, first_d,
-                 parent[:n_states], key, time.perf_counter() - t0, covered)  # fmt: skip
+                 parent[:n_states].tolist(), key, time.perf_counter() - t0, covered)  # fmt: skip
 
 
 def _path(parent: Sequence[int], target: int) -> list[int]:
@@ -691,8 +700,10 @@ def replay(
     """
     cfg = config if config is not None else ProtocolConfig(variant=variant)
     names = {"max_episodes": "episodes", "max_polls": "polls"}
-    kw = {names.get(k, k): v for k, v in model.items() if k not in ("loss", "duplication")}
-    model_ = Model(**kw)  # type: ignore[arg-type]
+    kw: dict[str, Any] = {
+        names.get(k, k): v for k, v in model.items() if k not in ("loss", "duplication")
+    }
+    model_ = Model(**kw)
     ex = Explorer(VARIANTS[variant], cfg, model_, True, len(steps), True, False)
     machines, net, env = ex.initial()
     seen: list[tuple[int, str, str]] = []

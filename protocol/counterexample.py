@@ -9,6 +9,7 @@ can be printed, stored in a regression test and replayed with
 
 from __future__ import annotations
 
+import builtins
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
@@ -55,8 +56,8 @@ class TraceStep:
     timer: str = ""
 
     def format(self) -> str:
-        if self.what in _VERB:
-            text = f"{_VERB[self.what]} {describe(self.message)} to {self.vehicle}"  # type: ignore[arg-type]
+        if self.what in _VERB and self.message is not None:
+            text = f"{_VERB[self.what]} {describe(self.message)} to {self.vehicle}"
             return text + _OUTCOME[self.outcome]
         if self.what == "timer":
             return f"timeout:{self.timer} at {self.vehicle}"
@@ -79,7 +80,7 @@ class Counterexample:
     state: tuple[str, ...]
     flagged: TraceStep | None = None
 
-    @property
+    @builtins.property  # the field `property` shadows the name in the class body
     def trace(self) -> tuple[str, ...]:
         """Printable trace, the flagged step marked."""
         out = tuple(s.format() for s in self.steps)

@@ -12,6 +12,7 @@ those blocks and a test fails when the docs lag behind the tables.
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from typing import Literal
 
 from protocol.fsm import HELPER, IGNORE, REQUESTER, STAY, VARIANTS, Row, Variant
@@ -157,6 +158,11 @@ def properties_block() -> str:
     return "\n".join([*lines, _PROPS_END])
 
 
+def _constant(block: str) -> Callable[[re.Match[str]], str]:
+    """A ``re.sub`` replacement that inserts ``block`` verbatim (no escapes read)."""
+    return lambda _m: block
+
+
 def update_docs(text: str) -> str:
     """``text`` with every ``protocol-diagram`` block and the property table regenerated.
 
@@ -174,5 +180,5 @@ def update_docs(text: str) -> str:
         pattern = re.compile(re.escape(begin) + r".*?" + re.escape(end), re.DOTALL)
         if not pattern.search(text):
             raise ValueError(f"docs text lacks the markers {begin!r} ... {end!r}")
-        text = pattern.sub(lambda _m, n=name: docs_block(n), text)
+        text = pattern.sub(_constant(docs_block(name)), text)
     return text

@@ -18,7 +18,7 @@ late Accepts, duplicate deliveries, messages of closed episodes, stale timers.
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType
 
@@ -42,6 +42,7 @@ from protocol.messages import (
 from protocol.properties import (
     MONITORED,
     Finding,
+    Heading,
     heading,
     orphan_candidates,
     orphan_findings,
@@ -106,10 +107,10 @@ class Monitor:
         self.config, self.margin = config, float(margin)
         self.var = variant if variant is not None else VARIANTS[config.variant]
         self._states: dict[int, MachineState] = {}
-        self._heads: dict[int, tuple] = {}
+        self._heads: dict[int, Heading] = {}
         self._flying: Counter[tuple[int, Message]] = Counter()
-        self._holding: set[tuple[str, tuple]] = set()  # state findings now holding
-        self._timer_holding: dict[int, tuple] = {}
+        self._holding: set[tuple[str, tuple[object, ...]]] = set()  # state findings now holding
+        self._timer_holding: dict[int, tuple[object, ...]] = {}
         self._books: dict[int, _Book] = {}
         self._violations: list[Violation] = []
         self._counters: Counter[str] = Counter()
@@ -248,7 +249,14 @@ class Monitor:
             return episode <= seen
         return episode <= seen and b.serving != (m.src, episode)
 
-    def _count(self, t, vehicle, event, transitions, actions) -> None:
+    def _count(
+        self,
+        t: float,
+        vehicle: int,
+        event: Event,
+        transitions: Sequence[Transition],
+        actions: Sequence[Action],
+    ) -> None:
         b = self._book(vehicle)
         before = b.state
         if isinstance(event, TimerFired):

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import cast
 
 from protocol.config import ProtocolConfig
 from protocol.fsm import AUTO, IGNORE, STAY, VARIANTS, Row, Variant
@@ -28,6 +29,7 @@ from protocol.messages import (
     Confirm,
     Decline,
     Event,
+    FaultDetected,
     Message,
     Note,
     Offer,
@@ -177,6 +179,23 @@ class _Draft:
     """Mutable copy of a MachineState that effects edit; frozen again at the end."""
 
     __slots__ = (*MachineState.__slots__, "actions", "event", "config", "timer_dict")
+    # the fields of MachineState, editable (declared for the type checker)
+    vehicle: int
+    role_state: str
+    faulty: bool
+    episode: int | None
+    episode_counter: int
+    p_star: tuple[float, float] | None
+    peer: int | None
+    j_ji: float | None
+    candidates: tuple[tuple[int, float, float], ...]
+    responders: tuple[int, ...]
+    offered_to: int | None
+    served: tuple[int, int] | None
+    last_episodes: tuple[tuple[int, int], ...]
+    timers: tuple[tuple[str, int], ...]
+    timer_seq: int
+    polls: int
 
     def __init__(self, s: MachineState, event: Event, config: ProtocolConfig) -> None:
         for name in MachineState.__slots__:
@@ -192,14 +211,52 @@ class _Draft:
 
     @property
     def msg(self) -> Message:  # the message of a Received event
-        return self.event.message  # type: ignore[union-attr]
+        return cast(Received, self.event).message
 
-    def send(self, message: object) -> None:
-        self.actions.append(Send(message))  # type: ignore[arg-type]
+    # The table decides which message an effect sees (its key names the kind): these
+    # give that message its type.
+    @property
+    def request(self) -> Request:
+        return cast(Request, self.msg)
+
+    @property
+    def response(self) -> Response:
+        return cast(Response, self.msg)
+
+    @property
+    def offer(self) -> Offer:
+        return cast(Offer, self.msg)
+
+    @property
+    def cost(self) -> float | None:
+        return cast(Received, self.event).cost
+
+    def send(self, message: Message) -> None:
+        self.actions.append(Send(message))
+
+
+def _set_fields(d: _Draft) -> tuple[int, int, float, tuple[float, float]]:
+    """(peer, episode, j_ji, p_star) of a helper serving a request: set by serve_request."""
+    if d.peer is None or d.episode is None or d.j_ji is None or d.p_star is None:
+        raise ValueError(f"vehicle {d.vehicle} in {d.role_state}: no request being served")
+    return d.peer, d.episode, d.j_ji, d.p_star
+
+
+def _own_episode(d: _Draft) -> int:
+    """The episode in play (the requester's own, or the one a helper serves)."""
+    if d.episode is None:
+        raise ValueError(f"vehicle {d.vehicle} in {d.role_state}: no episode in play")
+    return d.episode
+
+
+def _own_point(d: _Draft) -> tuple[float, float]:
+    if d.p_star is None:
+        raise ValueError(f"vehicle {d.vehicle} in {d.role_state}: no p* to ask for")
+    return d.p_star
 
 
 def _need_cost(d: _Draft, what: str) -> float:
-    cost = d.event.cost  # type: ignore[union-attr]
+    cost = d.cost
     if cost is None:
         raise ValueError(
             f"Received.cost is None, but the {type(d.msg).__name__} from {d.msg.src} "
@@ -212,10 +269,10 @@ def _need_cost(d: _Draft, what: str) -> float:
 
 
 def _offer_better(d: _Draft) -> bool:
-    j_ji = d.event.cost if d.event.cost is not None else d.j_ji  # type: ignore[union-attr]
+    j_ji = d.cost if d.cost is not None else d.j_ji
     if j_ji is None:
         raise ValueError(f"vehicle {d.vehicle} got an Offer but knows no J_ji (eq. 5)")
-    return d.msg.j_ij < j_ji
+    return d.offer.j_ij < j_ji
 
 
 def _fresh_request(d: _Draft) -> bool:
@@ -224,7 +281,7 @@ def _fresh_request(d: _Draft) -> bool:
 
 GUARDS: dict[str, Callable[[_Draft], bool]] = {
     # eq. (5): j's line 1 (computed on delivery) below i's line 2 (in the Response)
-    "cost_better": lambda d: _need_cost(d, "the requester's J_ij") < d.msg.j_ji,
+    "cost_better": lambda d: _need_cost(d, "the requester's J_ij") < d.response.j_ji,
     "offer_better": _offer_better,
     "has_candidates": lambda d: bool(d.candidates),
     "exit_on_waypoint": lambda d: d.config.exit_on_waypoint,
@@ -247,7 +304,7 @@ GUARDS: dict[str, Callable[[_Draft], bool]] = {
 
 
 def _store_p_star(d: _Draft) -> None:
-    d.p_star = d.event.p_star  # type: ignore[union-attr]
+    d.p_star = cast(FaultDetected, d.event).p_star
 
 
 def _open_episode(d: _Draft) -> None:
@@ -261,7 +318,7 @@ def _close_episode(d: _Draft) -> None:
 
 
 def _broadcast_request(d: _Draft) -> None:
-    d.send(Request(d.vehicle, d.p_star, d.episode))  # type: ignore[arg-type]
+    d.send(Request(d.vehicle, _own_point(d), _own_episode(d)))
 
 
 def _note_responder(d: _Draft) -> None:
@@ -273,7 +330,7 @@ def _add_candidate(d: _Draft) -> None:
     src = d.msg.src
     # one entry per helper: a duplicate Response refreshes it (both variants)
     rest = [c for c in d.candidates if c[0] != src]
-    rest.append((src, d.msg.j_ji, _need_cost(d, "the requester's J_ij")))
+    rest.append((src, d.response.j_ji, _need_cost(d, "the requester's J_ij")))
     # best = largest decrease of eq. (5); ties in arrival order (a stable sort).  Not by
     # id: exact ties are rare in a simulation, but the exhaustive checker's costs tie
     # all the time, and a rule that prefers an id breaks the symmetry it relies on
@@ -286,18 +343,18 @@ def _offer_best(d: _Draft) -> None:
     (i, _j_ji, j_ij), *rest = d.candidates
     d.candidates = tuple(rest)
     d.offered_to = i
-    d.send(Offer(d.vehicle, i, j_ij, d.episode))  # type: ignore[arg-type]
+    d.send(Offer(d.vehicle, i, j_ij, _own_episode(d)))
 
 
 def _decline_candidates(d: _Draft) -> None:
     for i, _, _ in d.candidates:
-        d.send(Decline(d.vehicle, i, d.episode))  # type: ignore[arg-type]
+        d.send(Decline(d.vehicle, i, _own_episode(d)))
     d.candidates = ()
 
 
 def _revoke_offer(d: _Draft) -> None:
     if d.offered_to is not None:
-        d.send(Decline(d.vehicle, d.offered_to, d.episode))  # type: ignore[arg-type]
+        d.send(Decline(d.vehicle, d.offered_to, _own_episode(d)))
         d.offered_to = None
 
 
@@ -306,7 +363,7 @@ def _remove_candidate(d: _Draft) -> None:
 
 
 def _mark_served(d: _Draft) -> None:
-    d.served, d.polls = (d.msg.src, d.episode), 0
+    d.served, d.polls = (d.msg.src, _own_episode(d)), 0
 
 
 def _poll_served(d: _Draft) -> None:
@@ -317,8 +374,18 @@ def _poll_served(d: _Draft) -> None:
         d.polls += 1
 
 
+def _send_response(d: _Draft) -> None:
+    peer, episode, j_ji, _ = _set_fields(d)
+    d.send(Response(d.vehicle, peer, j_ji, episode))
+
+
+def _set_waypoint(d: _Draft) -> None:
+    peer, episode, _, p_star = _set_fields(d)
+    d.actions.append(SetWaypoint(p_star, episode, peer))
+
+
 def _serve_request(d: _Draft) -> None:
-    d.peer, d.p_star, d.episode = d.msg.src, d.msg.p_star, d.msg.episode
+    d.peer, d.p_star, d.episode = d.msg.src, d.request.p_star, d.msg.episode
     d.j_ji = _need_cost(d, "the helper's J_ji")
 
 
@@ -330,7 +397,7 @@ def _note_episode(d: _Draft) -> None:
 
 def _withdraw(d: _Draft) -> None:
     if d.peer is not None:
-        d.send(Decline(d.vehicle, d.peer, d.episode))  # type: ignore[arg-type]
+        d.send(Decline(d.vehicle, d.peer, _own_episode(d)))
 
 
 def _forget_peer(d: _Draft) -> None:
@@ -380,15 +447,15 @@ EFFECTS: dict[str, Callable[[_Draft], None]] = {
     "decline_candidates": _decline_candidates,
     "revoke_offer": _revoke_offer,
     "remove_candidate": _remove_candidate,
-    "confirm_sender": lambda d: d.send(Confirm(d.vehicle, d.msg.src, d.episode)),
+    "confirm_sender": lambda d: d.send(Confirm(d.vehicle, d.msg.src, _own_episode(d))),
     "mark_served": _mark_served,
     "clear_served": _set(served=None, polls=0),
     "poll_served": _poll_served,
     "serve_request": _serve_request,
     "note_episode": _note_episode,
-    "send_response": lambda d: d.send(Response(d.vehicle, d.peer, d.j_ji, d.episode)),
+    "send_response": lambda d: _send_response(d),
     "send_accept": lambda d: d.send(Accept(d.vehicle, d.msg.src, d.msg.episode)),
-    "set_waypoint": lambda d: d.actions.append(SetWaypoint(d.p_star, d.episode, d.peer)),
+    "set_waypoint": lambda d: _set_waypoint(d),
     "clear_waypoint": lambda d: d.actions.append(ClearWaypoint()),
     "withdraw": _withdraw,
     "forget_peer": _forget_peer,

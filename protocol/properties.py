@@ -187,7 +187,7 @@ class Finding:
     """
 
     property: str
-    key: tuple
+    key: tuple[object, ...]
     vehicle: int
     episode: int | None
     detail: str
@@ -204,9 +204,9 @@ def heading(s: MachineState) -> Heading | None:
     (the tables' ``set_waypoint`` / ``clear_waypoint`` effects), so the machine state
     tells whether the vehicle holds one.
     """
-    if s.role_state != MOVING:
-        return None
-    return (s.peer, s.episode, s.p_star)  # type: ignore[return-value]
+    if s.role_state != MOVING or s.peer is None or s.episode is None or s.p_star is None:
+        return None  # (a machine in MovingToWaypoint always has all three)
+    return (s.peer, s.episode, s.p_star)
 
 
 def assigned(s: MachineState) -> tuple[int, int] | None:
@@ -328,14 +328,14 @@ def orphan_findings(
     candidates = list(candidates)
     if not candidates:
         return []
-    links: dict[tuple, list[tuple[int, Message]]] = {}
+    links: dict[tuple[int, int, int], list[tuple[int, Message]]] = {}
     for d, m in in_flight:
         links.setdefault((m.episode, min(m.src, d), max(m.src, d)), []).append((d, m))
     out = []
     for h, r, e in candidates:
         pending = links.get((e, min(h, r), max(h, r)), ())
-        if not any(acts(variant, config, _get(states, d), m) for d, m in pending
-                   if _get(states, d) is not None):  # fmt: skip
+        receivers = ((_get(states, d), m) for d, m in pending)
+        if not any(acts(variant, config, s, m) for s, m in receivers if s is not None):
             out.append(
                 Finding("orphan", (h, r, e), h, e,
                         f"vehicle {h} heads for {episode_label(e)}, {r} does not count it")
