@@ -27,7 +27,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeAlias
 
 import pandas as pd
 import pyarrow as pa
@@ -56,7 +56,7 @@ _TOP_LEVEL_PARAMS = ("scenario", "help", "obstacles", "faults")
 #: Outcome columns never counted as parameters even if a writer gives them a dot.
 _OUTCOME_PREFIXES = ("messages_", "violations_", "episodes_", "detection_")
 
-Filter = ds.Expression | Sequence[tuple[str, str, Any]] | Mapping[str, Any]
+Filter: TypeAlias = ds.Expression | Sequence[tuple[str, str, Any]] | Mapping[str, Any]
 
 
 def _expression(filters: Filter | None) -> ds.Expression | None:

@@ -346,10 +346,11 @@ def protocol_metrics(runs: pd.DataFrame, by: Sequence[str] | str | None = None) 
         if "max_helpers_per_episode" in g:
             row["max_helpers_per_episode"] = int(g["max_helpers_per_episode"].max())
         if "episodes_started" in have:
-            row["episodes_per_run"] = row["episodes_started"] / len(g) if len(g) else math.nan
+            started = int(g["episodes_started"].fillna(0).sum())
+            row["episodes_per_run"] = started / len(g) if len(g) else math.nan
             if "episodes_succeeded" in have:
-                s = row["episodes_started"]
-                row["success_rate"] = row["episodes_succeeded"] / s if s else math.nan
+                ok = int(g["episodes_succeeded"].fillna(0).sum())
+                row["success_rate"] = ok / started if started else math.nan
         if "time_to_resolution_mean" in have:
             # the engine averages over every resolved episode (succeeded or not)
             w = g["episodes_started"] if "episodes_started" in have else None

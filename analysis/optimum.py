@@ -27,7 +27,7 @@ import ast
 import hashlib
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
@@ -157,7 +157,7 @@ def lloyd(
         return tess.total_cost, g
 
     evals = 1
-    J, g = evaluate(P)  # type: ignore[misc]
+    J, g = evaluate(P)
     best_P, best_J = P.copy(), J
     dX: list[np.ndarray] = []
     dF: list[np.ndarray] = []
@@ -324,7 +324,7 @@ class RunProblem:
         return h.digest()
 
 
-def _literal(value: object) -> object:
+def _literal(value: object) -> Any:
     if isinstance(value, str):
         return ast.literal_eval(value)
     return value
@@ -443,7 +443,7 @@ def run_best_costs(
             continue
         key = prob.key()
         fixed_pos = prob.positions[prob.fixed]
-        common = {"obstacles": prob.obstacles, "max_iter": max_iter}
+        common: dict[str, Any] = {"obstacles": prob.obstacles, "max_iter": max_iter}
         if key not in cache:
             digest = np.frombuffer(key[:16], dtype=np.uint32).tolist()
             rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=tuple(digest)))

@@ -114,7 +114,7 @@ def plot_run(scenario: Scenario, tables: dict[str, pd.DataFrame], path: str | Pa
     axc.legend(fontsize=8)
 
     axp = fig.add_subplot(grid[1, 1])
-    if has_det:
+    if has_det and det is not None:
         alpha = scenario.detector.alpha
         for v, g in det.groupby("vehicle"):
             g = g.sort_values("t")

@@ -296,7 +296,7 @@ def _fates_figure(runs: pd.DataFrame, params: list[str]) -> str:
     return _png(fig)
 
 
-def _replay(root: str, run_id: object) -> str:
+def _replay(root: str, run_id: int) -> str:
     """The shell command replaying one run (plain text: callers escape it)."""
     return f"desim replay {shlex.quote(root)} {int(run_id)}"
 

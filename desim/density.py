@@ -232,7 +232,7 @@ class GaussianMixture:
         sig = np.broadcast_to(np.asarray(sigmas, dtype=float), (len(mu),))
         if not np.all(np.isfinite(sig)) or np.any(sig <= 0):
             raise ValueError(f"sigmas must be finite and > 0, got {np.asarray(sigmas).tolist()}")
-        w = np.ones(len(mu)) if weights is None else weights
+        w = np.ones(len(mu)) if weights is None else np.asarray(weights, dtype=float)
         return cls(w, mu, sig[:, None, None] ** 2 * np.eye(2))
 
     def __eq__(self, other: object) -> bool:
@@ -586,5 +586,5 @@ def as_density(obj: object = None) -> Density:
     if isinstance(obj, Density):
         return obj
     if callable(obj):
-        return CallableDensity(obj)  # type: ignore[arg-type]
+        return CallableDensity(obj)
     raise ValueError(f"density must be None, a number, a Density or a callable, got {obj!r}")

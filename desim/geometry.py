@@ -25,6 +25,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
 
 from desim import polygon as pg
@@ -749,7 +750,7 @@ def move_cost_terms(
 # ------------------------------------------------------------------------- obstacles
 
 
-def project_outside_discs(point: object, centres: object, radii: object) -> np.ndarray:
+def project_outside_discs(point: ArrayLike, centres: ArrayLike, radii: ArrayLike) -> np.ndarray:
     """Nearest point to ``point (2,)`` outside every open disc ``(centres (m, 2), radii (m,))``.
 
     docs/reading.md 3.1: a goal inside a static obstacle moves to the obstacle's boundary. A point

@@ -377,7 +377,7 @@ def project_goal(goal, centres, radii) -> np.ndarray:
 def _edges(poly: list[tuple[float, float]]) -> list[tuple[float, ...]]:
     """Edges of a CCW polygon as (ax, ay, ex, ey, 1/|e|², -ey, ex, offset) tuples, so that
     "inside" is n·p <= offset for every edge's outward normal n = (ey, -ex)."""
-    out = []
+    out: list[tuple[float, ...]] = []
     for i, (ax, ay) in enumerate(poly):
         bx, by = poly[(i + 1) % len(poly)]
         ex, ey = bx - ax, by - ay

@@ -43,13 +43,14 @@ from __future__ import annotations
 import operator
 from collections.abc import Callable, Generator
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import Any, cast
 
 import networkx as nx
 import numpy as np
 import pandas as pd
 import simpy
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+from simpy.resources.store import StoreGet
 
 from desim.latency import LatencyConfig, latency_sampler
 
@@ -424,7 +425,7 @@ class Channel:
 
     def records_frame(self) -> pd.DataFrame:
         """:meth:`records` as a DataFrame with nullable ``episode`` and ``t_deliver``."""
-        cols = list(zip(*self._meta, strict=True)) if self._meta else [()] * 7
+        cols: list[Any] = list(zip(*self._meta, strict=True)) if self._meta else [()] * 7
         cols += [self._tdeliver, self._fate]
         return pd.DataFrame(
             {
@@ -573,7 +574,7 @@ class Channel:
         self.env.timeout(delay, (index, envelope)).callbacks.append(self._deliver_cb)
 
     def _deliver(self, event: simpy.Event) -> None:
-        index, envelope = event.value
+        index, envelope = cast(tuple[int, Envelope], event.value)
         dst = envelope.dst
         if self._alive is not None and not self._alive(dst):
             self._fate[index] = "undeliverable"
@@ -604,14 +605,14 @@ class _Inbox(simpy.Store):
 
     def __init__(self, env: simpy.Environment) -> None:
         super().__init__(env)
-        self.waiter: simpy.Event | None = None  # the get of the receive using the timer
+        self.waiter: StoreGet | None = None  # the get of the receive using the timer
         self.deadline = 0.0
         self.timer: simpy.Event | None = None  # the live timer (older ones are ignored)
         self.timer_at = 0.0
 
 
 def _inbox_timer(event: simpy.Event) -> None:
-    inbox: _Inbox = event.value
+    inbox = cast(_Inbox, event.value)
     if inbox.timer is not event:
         return  # superseded by an earlier-firing timer
     inbox.timer = None
@@ -636,7 +637,7 @@ def _arm(inbox: _Inbox, env: simpy.Environment, delay: float, at: float) -> None
 
 def _expire(event: simpy.Event) -> None:
     """Timeout callback of :func:`receive` on a plain store: withdraw the get, wake with None."""
-    get = event.value
+    get = cast(StoreGet, event.value)
     if not get.triggered:
         get.cancel()
         get.succeed(None)

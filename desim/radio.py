@@ -23,7 +23,7 @@ import dataclasses
 import math
 from collections.abc import Generator
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 import simpy
@@ -33,6 +33,7 @@ from desim.network import Envelope, receive
 from protocol import machine as _machine
 from protocol import messages as proto
 from protocol.fsm import VARIANTS
+from protocol.invariants import Monitor
 from protocol.rtt import RttEstimator
 
 if TYPE_CHECKING:
@@ -54,7 +55,7 @@ class Beacon:
 class LocalEvent:
     """An endogenous event posted into the vehicle's own inbox (not sent on the channel)."""
 
-    event: object
+    event: proto.Event
 
 
 class ProtocolDriver:
@@ -67,7 +68,7 @@ class ProtocolDriver:
         self.config = world.sc.protocol
         self.variant = VARIANTS[self.config.variant]
         self.state = _machine.initial_state(i, self.config)
-        self.timers: dict[str, tuple[float, object]] = {}  # name -> (deadline, token)
+        self.timers: dict[str, tuple[float, int]] = {}  # name -> (deadline, token)
         world.protocol_state[i] = self.state.role_state if enabled else "-"
         # Adaptive timeouts (protocol.rtt): send times of the messages whose answer
         # gives a round-trip sample, keyed by what the answer names.
@@ -91,7 +92,7 @@ class ProtocolDriver:
                 self.feed(proto.TimerFired(name, token))
 
     # -------------------------------------------------------------- events
-    def feed(self, event: object) -> None:
+    def feed(self, event: proto.Event) -> None:
         if not self.enabled:
             return
         w, i = self.world, self.i
@@ -126,9 +127,10 @@ class ProtocolDriver:
         return proto.FaultDetected(_machine.fault_point(self.variant, goal, way))
 
     # -------------------------------------------------------------- adaptive timeouts
-    def _adapt(self, action: object) -> object:
+    def _adapt(self, action: proto.Action) -> proto.Action:
         """A StartTimer of a negotiation timer gets the measured round-trip timeout."""
         rtt, cfg, s = self.rtt, self.config, self.state
+        assert rtt is not None  # called only with adaptive timeouts
         if not isinstance(action, proto.StartTimer):
             if isinstance(action, proto.Send):
                 m = action.message
@@ -149,7 +151,7 @@ class ProtocolDriver:
             # The requester's collection window, which its Request names, then the
             # Offer's way back: a helper that gives up sooner declines Offers that
             # were on their way (the window grows with the requester's round trips).
-            window = self._windows.get(s.peer)
+            window = self._windows.get(s.peer) if s.peer is not None else None
             if window is None:
                 window = rtt.rto(None, cfg.response_timeout)
             delay = window + rtt.rto(s.peer, window)
@@ -184,11 +186,11 @@ class ProtocolDriver:
             t0 = self._asked.pop(("Accept", m.src, m.episode), None)
         else:
             return
-        if t0 is not None and not math.isnan(t0):
+        if t0 is not None and not math.isnan(t0) and self.rtt is not None:
             self.rtt.add(m.src, now - t0)
 
     def on_message(self, env: Envelope) -> None:
-        msg = env.payload
+        msg = cast(proto.Message, env.payload)
         if self.rtt is not None:
             self._sample(msg)
             if isinstance(msg, proto.Request) and msg.window is not None:
@@ -203,7 +205,8 @@ class ProtocolDriver:
     def state_p_star(self) -> tuple[float, float]:
         p = getattr(self.state, "p_star", None)
         if p is None:
-            return tuple(self.world.goal[self.i])  # type: ignore[return-value]
+            x, y = self.world.goal[self.i]
+            return (float(x), float(y))
         return p
 
     # -------------------------------------------------------------- eq. (5)
@@ -229,9 +232,10 @@ class ProtocolDriver:
         return float(move_cost_line1(P, w.region, w.density, helper, p_star, known=K))
 
     # -------------------------------------------------------------- actions
-    def carry_out(self, action: object) -> None:
+    def carry_out(self, action: proto.Action) -> None:
         w, i = self.world, self.i
         ch = w.channel
+        assert ch is not None  # a radio runs only with the world's channel
         if isinstance(action, proto.Send):
             msg = action.message
             if isinstance(msg, proto.Request):
@@ -252,8 +256,11 @@ class ProtocolDriver:
             raise TypeError(f"vehicle {i}: protocol action {action!r} is not understood")
 
 
-def radio_process(env: simpy.Environment, world: World, i: int, driver: ProtocolDriver):
+def radio_process(
+    env: simpy.Environment, world: World, i: int, driver: ProtocolDriver
+) -> Generator[simpy.Event, object, None]:
     """Vehicle i's inbox loop (see module docstring)."""
+    assert world.channel is not None
     inbox = world.channel.inboxes[i]
     while True:
         item = yield from receive(env, inbox, driver.next_timeout())
@@ -264,12 +271,10 @@ def radio_process(env: simpy.Environment, world: World, i: int, driver: Protocol
         if isinstance(payload, LocalEvent):
             driver.feed(payload.event)
         elif isinstance(payload, Beacon):
-            if world.heard_t is not None:
-                world.heard_t[i, payload.src] = env.now
-                world.heard_pos[i, payload.src] = (payload.x, payload.y)
+            world.hear(i, payload.src, payload.x, payload.y)
         elif world.alive[i]:
             driver.on_message(item)
-        elif world.monitor is not None:
+        elif world.monitor is not None and isinstance(payload, proto.MESSAGE_TYPES):
             # delivered to a vehicle that died meanwhile: it is never handled
             for v in world.monitor.gone(env.now, i, payload):
                 world.record_violation(v)
@@ -279,17 +284,17 @@ def radio_process(env: simpy.Environment, world: World, i: int, driver: Protocol
 class _MonitorTap:
     """Tells the invariant monitor which protocol messages the channel has in flight."""
 
-    def __init__(self, world: World) -> None:
-        self.world = world
+    def __init__(self, world: World, monitor: Monitor) -> None:
+        self.world, self.monitor = world, monitor
 
     def in_flight(self, dst: int, payload: object) -> None:
         if isinstance(payload, proto.MESSAGE_TYPES):
-            self.world.monitor.in_flight(dst, payload)
+            self.monitor.in_flight(dst, payload)
 
     def gone(self, dst: int, payload: object) -> None:
         if isinstance(payload, proto.MESSAGE_TYPES):
             w = self.world
-            for v in w.monitor.gone(w.env.now, dst, payload):
+            for v in self.monitor.gone(w.env.now, dst, payload):
                 w.record_violation(v)
 
 
@@ -311,23 +316,25 @@ def start_radio(
 ) -> None:
     """Start each vehicle's radio (and beacon loop in ``beacons`` mode), in id order."""
     drivers = [ProtocolDriver(world, i, help_enabled) for i in range(world.n)]
-    monitor = None
+    monitor: Monitor | None = None
+    channel = world.channel
+    if channel is None:
+        raise RuntimeError(f"run {world.run_id}: the radio needs the world's channel")
     if help_enabled:
-        from protocol.invariants import Monitor
-
         monitor = Monitor(world.sc.protocol, margin=world.sc.timing.sensing_period)
     world.attach_radio(drivers, monitor)
     if monitor is not None:
-        world.channel.observe(_MonitorTap(world))
+        channel.observe(_MonitorTap(world, monitor))
 
     def on_local(vehicle: int, kind: str) -> None:
+        ev: proto.Event
         if kind == "fault_detected":
-            ev: object = drivers[vehicle].fault_event()
+            ev = drivers[vehicle].fault_event()
         elif kind == "recovery_detected":
             ev = proto.RecoveryDetected()
         else:
             ev = proto.WaypointReached()
-        world.channel.inboxes[vehicle].put(LocalEvent(ev))
+        channel.inboxes[vehicle].put(LocalEvent(ev))
 
     if help_enabled:
         world.listeners.append(on_local)

@@ -10,6 +10,7 @@ pure functions/objects called from here.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 import simpy
@@ -24,6 +25,11 @@ from desim.recording import Recorder
 from desim.rng import Streams
 from desim.sensing import SMALL_FLEET, SmallSensing
 from desim.vehicles import Plans, clamp_list, clamp_to_region
+
+if TYPE_CHECKING:
+    from desim.network import Channel
+    from desim.radio import ProtocolDriver
+    from protocol.invariants import Monitor
 
 __all__ = ["GOAL_EVENT_DISTANCE", "World", "initial_positions"]
 
@@ -137,9 +143,9 @@ class World:
         self.waypoint_reported = np.zeros(n, dtype=bool)
         self.waypoints_set = 0  # how often the protocol redirected a vehicle
         self._waypoint_events: list[simpy.Event | None] = [None] * n  # waypoint_event
-        self.channel = None  # desim.network.Channel when the run uses the network
-        self.monitor = None  # protocol invariant monitor, when enabled (attach_radio)
-        self.drivers: list = []  # one desim.radio.ProtocolDriver per vehicle (attach_radio)
+        self.channel: Channel | None = None  # when the run uses the network
+        self.monitor: Monitor | None = None  # protocol invariant monitor (attach_radio)
+        self.drivers: list[ProtocolDriver] = []  # one per vehicle (attach_radio)
         if network:
             from desim.network import Channel
 
@@ -167,7 +173,7 @@ class World:
         self._exact = scenario.sensing.knowledge == "oracle" and scenario.sensing.noise_sigma == 0
         self.horizon = plan_horizon(scenario)
 
-    def attach_radio(self, drivers: list, monitor: object | None) -> None:
+    def attach_radio(self, drivers: list[ProtocolDriver], monitor: Monitor | None) -> None:
         """The radio's per-vehicle protocol drivers and the run's invariant monitor.
 
         Called once by :func:`desim.radio.start_radio`, before the run starts; the world
@@ -178,6 +184,12 @@ class World:
         if self.drivers:
             raise RuntimeError(f"run {self.run_id}: the radio is attached already")
         self.drivers, self.monitor = drivers, monitor
+
+    def hear(self, i: int, src: int, x: float, y: float) -> None:
+        """Vehicle ``i`` received ``src``'s position beacon now (knowledge ``beacons``)."""
+        if self.heard_t is not None and self.heard_pos is not None:
+            self.heard_t[i, src] = self.env.now
+            self.heard_pos[i, src] = (x, y)
 
     # ------------------------------------------------------------------- motion
     @property
@@ -309,8 +321,8 @@ class World:
         hz = math.inf if full else self.horizon
         if not self._exact:
             return self._sense(i, hz)
-        key = (self.version, self.alive.tobytes(), None if self.waypoint[i] is None
-               else self.waypoint[i].tobytes())  # fmt: skip
+        wp = self.waypoint[i]
+        key = (self.version, self.alive.tobytes(), None if wp is None else wp.tobytes())
         last = self._last_path[i]
         if self._plan_key[i] == key and last is not None and not (full and last.partial):
             return last
@@ -335,7 +347,8 @@ class World:
         centres, radii = self.obstacles_for(i, P, known)
         c, rho = np.asarray(centres, float).reshape(-1, 2), np.asarray(radii, float)
         self._flow_args[i] = (*P[i].tolist(), *target.tolist(), c, rho, None)
-        path = flow_core(*self._flow_args[i][:6], self.sc.navigation, self._edges,
+        sx, sy, tx, ty = P[i].tolist() + target.tolist()
+        path = flow_core(sx, sy, tx, ty, c, rho, self.sc.navigation, self._edges,
                          horizon=horizon)  # fmt: skip
         self._adopt(i, path, wp is not None, *goal.tolist())
         return path
@@ -347,7 +360,9 @@ class World:
         between; very noisy measurements): the same flow from the same inputs, so the
         cut points are its first ones and the vehicle goes on exactly as on a full plan.
         """
-        sx, sy, tx, ty, c, rho, tuples = self._flow_args[i]
+        args = self._flow_args[i]
+        assert args is not None  # set by the tick whose plan is being extended
+        sx, sy, tx, ty, c, rho, tuples = args
         full = flow_core(sx, sy, tx, ty, c, rho, self.sc.navigation, self._edges, tuples)
         last = self._last_path[i]
         if last is not None and last.partial and last.points[0].tolist() == [sx, sy]:
@@ -385,6 +400,7 @@ class World:
             if not (math.isfinite(cx) and math.isfinite(cy)):
                 cx, cy = P[i]
         else:
+            assert self._small is not None  # this path runs for small fleets only
             cx, cy = self._small.centroid(P, i, known)
         if len(self.obst_r):
             cx, cy = project_goal(
@@ -397,12 +413,14 @@ class World:
         else:
             tx, ty = wp.tolist()
         self.target[i] = (tx, ty)
-        cs, rs, tuples = self._small.obstacles(P, i, known)
-        if len(rs) > NAV_SMALL:  # the planner's numpy pre-filter takes arrays
+        assert self._small is not None
+        cs, rs_list, tuple_list = self._small.obstacles(P, i, known)
+        c: np.ndarray | None = None
+        rs: list[float] | np.ndarray = rs_list
+        tuples: list | None = tuple_list
+        if len(rs_list) > NAV_SMALL:  # the planner's numpy pre-filter takes arrays
             c, tuples = np.array(cs, dtype=float).reshape(-1, 2), None
-            rs = np.array(rs, dtype=float)
-        else:
-            c = None
+            rs = np.array(rs_list, dtype=float)
         self._flow_args[i] = (P[i][0], P[i][1], tx, ty, c, rs, tuples)
         path = flow_core(
             P[i][0], P[i][1], tx, ty, c, rs, self.sc.navigation, self._edges, tuples, horizon

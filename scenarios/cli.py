@@ -249,7 +249,7 @@ def cmd_check(args: argparse.Namespace) -> int:
             config=config,
             symmetry=not args.no_symmetry,
             progress=progress,
-            **model,  # type: ignore[arg-type]
+            **model,
         )
     except ValueError as exc:
         raise BadInput(str(exc)) from None

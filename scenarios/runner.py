@@ -339,7 +339,8 @@ class _Local:
     def run(self, tasks: list[ChunkTask]) -> Iterator[ChunkOutput]:
         # A bounded window of submitted chunks, so finished results (Parquet bytes) are
         # dropped as soon as written instead of accumulating with their futures.
-        todo, pending = iter(tasks), set()
+        todo = iter(tasks)
+        pending: set[Any] = set()
         while True:
             while len(pending) < _WINDOW * self.workers and (task := next(todo, None)):
                 pending.add(self.pool.submit(run_chunk, task))

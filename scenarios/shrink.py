@@ -22,6 +22,7 @@ the variant is fixed).
 
 from __future__ import annotations
 
+import builtins
 import json
 import math
 import re
@@ -121,15 +122,15 @@ class ShrinkResult:
     trace: tuple[str, ...]
     label: str = "run"
 
-    @property
+    @builtins.property  # the field `property` shadows the name here
     def before(self) -> Size:
         return Size.of(self.original)
 
-    @property
+    @builtins.property  # the field `property` shadows the name here
     def after(self) -> Size:
         return Size.of(self.shrunk)
 
-    @property
+    @builtins.property  # the field `property` shadows the name here
     def seed_sequence(self) -> np.random.SeedSequence:
         if self.run_index is None:
             return np.random.SeedSequence(self.root_seed)
@@ -254,7 +255,8 @@ class _Oracle:
 
     def __init__(self, prop: str, seq_args: tuple[int, int | None], run_id: int, limit: int):
         self.prop, self.seq_args, self.run_id, self.limit = prop, seq_args, run_id, limit
-        self.calls, self._memo = 0, {}
+        self.calls = 0
+        self._memo: dict[str, bool] = {}
 
     def seq(self) -> np.random.SeedSequence:
         root, index = self.seq_args
@@ -333,14 +335,18 @@ def shrink_scenario(
         # 2. elements: ddmin over faults, partitions and outages together.
         elements = [(k, e) for k, path in _ELEMENTS for e in _get(data, path)]
         if elements:
-            kept = _ddmin(elements, lambda sub, d=data: oracle(_with_elements(d, sub)))
+
+            def holds(sub: list[Any], d: dict[str, Any] = data) -> bool:
+                return oracle(_with_elements(d, sub))
+
+            kept = _ddmin(elements, holds)
             data = _with_elements(data, kept)
         # 3. numbers.
         n = Scenario.model_validate(data).fleet.size
         for m in range(2, n):
-            cand = _drop_vehicles(data, m)
-            if oracle(cand):
-                data = cand  # type: ignore[assignment]
+            dropped = _drop_vehicles(data, m)
+            if dropped is not None and oracle(dropped):
+                data = dropped
                 break
         net = data["network"]
         for key, zero in (("loss", 0.0), ("duplication", 0.0), ("burst", None)):

@@ -174,7 +174,14 @@ Factor = Annotated[
 Range = tuple[Finite, Finite]
 SwarmFeature = Literal["faults", "loss", "burst", "duplication", "partition", "outage", "noise"]
 #: Append only: a feature's index keys its own draw stream.
-SWARM_FEATURES: tuple[str, ...] = (
+FaultKind = Literal["navigation", "stuck", "total"]
+
+
+def _default_kinds() -> list[FaultKind]:
+    return ["navigation", "stuck"]
+
+
+SWARM_FEATURES: tuple[SwarmFeature, ...] = (
     "faults", "loss", "burst", "duplication", "partition", "outage", "noise",
 )  # fmt: skip
 _SWARM_KEYS = {
@@ -222,9 +229,7 @@ class SwarmSpec(_Frozen):
     p: Annotated[float, Field(ge=0, le=1)] = 0.5
     always: list[SwarmFeature] = Field(default_factory=list)  # on in every run
     max_faults: Annotated[int, Field(ge=1, le=1000)] = 2
-    fault_kinds: list[Literal["navigation", "stuck", "total"]] = Field(
-        default_factory=lambda: ["navigation", "stuck"], min_length=1
-    )
+    fault_kinds: list[FaultKind] = Field(default_factory=_default_kinds, min_length=1)
     permanent: Annotated[float, Field(ge=0, le=1)] = 0.3
     keep_base_faults: bool = False  # append drawn faults to the base's instead of replacing
     loss: Range = (0.0, 0.3)
