@@ -27,7 +27,7 @@ class ProtocolConfig(BaseModel):
     offer_timeout
         Helper ``WaitingOffer``: wait this long for an Offer after responding.
     confirm_timeout
-        Helper ``WaitingConfirm`` (``hardened`` only): wait this long for Confirm.
+        Helper ``WaitingConfirm`` (``hardened``, ``robust``): wait this long for Confirm.
         It spans two legs (Accept out, Confirm back), like ``reply_timeout`` spans
         Offer and Accept; below the round-trip latency the hardened variant
         rarely helps (it never double-assigns).

@@ -5,7 +5,7 @@ variant and emits one edge per row (``trigger [guards] / effects``), the
 requester and helper roles as two subgraphs (Figure 2(a) and 2(b)), transient
 states as rounded nodes, waiting states with their timer, ``STAY`` rows as
 self-loops and ``IGNORE`` rows as comments.  ``docs/protocol.md`` holds the
-mermaid rendering of both variants between markers; :func:`update_docs` rewrites
+mermaid rendering of every variant between markers; :func:`update_docs` rewrites
 those blocks and a test fails when the docs lag behind the tables.
 """
 

@@ -97,7 +97,7 @@ class Variant:
     Attributes
     ----------
     name
-        ``"paper"`` or ``"hardened"`` (or a test's name for a planted-bug table).
+        ``"paper"``, ``"hardened"`` or ``"robust"`` (or a test's name for a planted-bug table).
     table
         ``(state, event kind) -> rows``.
     roles

@@ -13,7 +13,7 @@ Messages (seed Section IV, bullet list; ``episode`` added by us):
 - ``Offer(j, i, J_ij)``     j offers p* to i with line 1 of eq. (5).
 - ``Accept(i, j)``          i accepts j's offer.
 - ``Decline(x, y)``         x declines y's Offer or Response (or releases y).
-- ``Confirm(j, i)``         ``hardened`` only: j confirms i's Accept; i heads for p*
+- ``Confirm(j, i)``         ``hardened`` and ``robust``: j confirms i's Accept; i heads for p*
                             only after this (not in the seed).
 
 ``episode`` is chosen by the requester (``vehicle * EPISODE_STRIDE + counter``,
@@ -181,7 +181,7 @@ class Decline:
 
 @dataclass(frozen=True, slots=True)
 class Confirm:
-    """``Confirm(j, i)`` (``hardened`` only): requester ``src`` confirms helper ``dst``'s Accept.
+    """``Confirm(j, i)`` (``hardened``, ``robust``): requester ``src`` confirms ``dst``'s Accept.
 
     Not in the seed.  A ``hardened`` helper heads for p* only after it, so a lost or
     late Accept can never leave two vehicles heading for one point.

@@ -16,8 +16,9 @@ violating).  The passes, each repeated until nothing changes:
 The result is written as a self-contained pytest file under ``tests/regressions/``
 (:func:`write_regression_test`) that rebuilds the shrunk scenario, runs
 :func:`desim.simulate` with the same seed sequence and asserts the property is violated
-(``paper``: a documented flaw) or, for ``hardened``, that it is not (the test fails until
-the variant is fixed).
+for a variant kept as it is (``paper``, ``hardened``: a documented flaw), and that the
+recommended variant (``RECOMMENDED``) is clean on the same scenario; for the recommended
+variant itself, that it is not violated (the test fails until the bug is fixed).
 """
 
 from __future__ import annotations

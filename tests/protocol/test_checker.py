@@ -366,3 +366,28 @@ def test_fast_checker_matches_a_naive_bfs(variant, options):
     """An independent obvious BFS over the same step counts the same raw space."""
     raw = explore(variant, prune=False, symmetry=False, **options)
     assert naive_explore(variant, **options) == (raw.states, raw.transitions)
+
+
+@pytest.mark.parametrize("variant", ["paper", "hardened", "robust"])
+@pytest.mark.parametrize(
+    "options",
+    [
+        {},
+        {"loss": True, "duplication": True, "max_episodes": 1},
+        {"requesters": 2, "helpers": 1},
+        {"requesters": 2, "helpers": 1, "points": "shared", "loss": True},
+        {"recoveries": 1, "faults": 2, "max_episodes": 1},
+    ],
+)
+def test_the_compiled_search_explores_exactly_what_the_python_one_does(variant, options):
+    """The compiled search is held to the Python reference: the same states, edges,
+    counts, covered transitions and the same shortest counterexample of each property."""
+    py = explore(variant, engine="python", max_states=400_000, **options)
+    co = explore(variant, engine="compiled", max_states=400_000, **options)
+    assert py.complete and co.complete
+    assert (co.states, co.transitions, co.final_states) == (
+        py.states, py.transitions, py.final_states)  # fmt: skip
+    assert dict(co.counts) == dict(py.counts)
+    assert co.covered == py.covered
+    assert [(c.property, c.steps, c.state) for c in co.violations] == [
+        (c.property, c.steps, c.state) for c in py.violations]  # fmt: skip

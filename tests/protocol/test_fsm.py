@@ -40,10 +40,10 @@ def test_states_are_figure_2():
                                   "MovingToWaypoint"}  # fmt: skip
 
 
-@pytest.mark.parametrize("name", ["paper", "hardened"])
+@pytest.mark.parametrize("name", ["paper", "hardened", "robust"])
 def test_every_stable_state_lists_every_event_explicitly(name):
     var = VARIANTS[name]
-    kinds = MESSAGES | ENVIRONMENT | ({"Confirm"} if name == "hardened" else set())
+    kinds = MESSAGES | ENVIRONMENT | ({"Confirm"} if name != "paper" else set())
     assert set(var.kinds) == kinds
     for state in var.roles:
         if state in var.transient:
@@ -55,7 +55,7 @@ def test_every_stable_state_lists_every_event_explicitly(name):
             assert missing == set(), f"{name}: {state} leaves {missing} implicit"
 
 
-@pytest.mark.parametrize("name", ["paper", "hardened"])
+@pytest.mark.parametrize("name", ["paper", "hardened", "robust"])
 def test_rows_name_known_guards_effects_and_targets(name):
     var = VARIANTS[name]
     for (state, _kind), rows in var.table.items():
