@@ -16,7 +16,7 @@ import pandas as pd
 
 from desim import agents
 from desim.config import Scenario
-from desim.metrics import monitor_outcomes, run_outcomes
+from desim.outcomes import monitor_outcomes, run_outcomes
 from desim.recording import event_digest
 from desim.rng import Streams, run_seed_sequence
 from desim.world import World

@@ -1,4 +1,4 @@
-"""Outcome figures of one run from hand-built event streams (desim.metrics)."""
+"""Outcome figures of one run from hand-built event streams (desim.outcomes)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 
 from desim.engine import MESSAGE_COLUMNS
-from desim.metrics import detection_outcomes, protocol_outcomes
+from desim.outcomes import detection_outcomes, protocol_outcomes
 from desim.recording import Recorder
 
 WINDOW = 2.0  # detector look-back (N + 1) * period
