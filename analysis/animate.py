@@ -26,7 +26,7 @@ import pandas as pd
 from matplotlib.animation import PillowWriter
 from matplotlib.lines import Line2D
 
-from analysis.plots import _draw_region, controller_state
+from analysis.plots import controller_state, draw_region
 from desim.geometry import voronoi_cells
 
 if TYPE_CHECKING:
@@ -119,7 +119,7 @@ def animate_run(
     # layout every frame tripled the drawing time (measured).
     fig, ax = plt.subplots(figsize=(6.4, 6.4))
     fig.subplots_adjust(left=0.11, right=0.97, bottom=0.09, top=0.93)
-    _draw_region(ax, scenario)
+    draw_region(ax, scenario)
     ax.set_xlabel("x (region units)")
     ax.set_ylabel("y (region units)")
     handles = [

@@ -24,7 +24,7 @@ from desim.geometry import voronoi_cells
 if TYPE_CHECKING:
     from desim.config import Scenario
 
-__all__ = ["controller_state", "plot_run"]
+__all__ = ["controller_state", "draw_region", "plot_run"]
 
 
 def controller_state(events: pd.DataFrame, vehicle: int, times: np.ndarray) -> np.ndarray:
@@ -38,7 +38,7 @@ def controller_state(events: pd.DataFrame, vehicle: int, times: np.ndarray) -> n
     return state
 
 
-def _draw_region(ax, scenario: Scenario) -> None:
+def draw_region(ax, scenario: Scenario) -> None:
     region = scenario.region.array()
     lo, hi = region.min(axis=0), region.max(axis=0)
     if scenario.density.kind != "uniform":
@@ -69,7 +69,7 @@ def plot_run(scenario: Scenario, tables: dict[str, pd.DataFrame], path: str | Pa
     fig = plt.figure(figsize=(13, 6.2), constrained_layout=True)
     grid = fig.add_gridspec(2, 2, width_ratios=[1.15, 1])
     ax = fig.add_subplot(grid[:, 0])
-    _draw_region(ax, scenario)
+    draw_region(ax, scenario)
     colours = plt.get_cmap("tab10")
     final_t = ts["t"].max() if len(ts) else 0.0
     if len(ts):

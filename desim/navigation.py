@@ -56,8 +56,10 @@ __all__ = [
     "descent_direction",
     "eta",
     "eta_gradient",
+    "flow_core",
     "flow_path",
     "project_goal",
+    "region_edges",
 ]
 
 _SMALL = 8  # above this many obstacles, a numpy pre-filter picks the nearby ones
@@ -388,7 +390,7 @@ def _edges(poly: list[tuple[float, float]]) -> list[tuple[float, ...]]:
 _last_region: tuple[bytes, list[tuple[float, ...]]] = (b"", [])
 
 
-def _region_edges(region: object) -> list[tuple[float, ...]]:
+def region_edges(region: object) -> list[tuple[float, ...]]:
     """Validated edges of the region; the engine passes the same Q on every call, so the
     last one is remembered (keyed by its bytes, so a mutated array is re-validated)."""
     global _last_region
@@ -547,14 +549,14 @@ def flow_path(start, goal, centres, radii, config: NavigationConfig, region=None
     sx, sy = _point(start, "start").tolist()
     gx, gy = _point(goal, "goal").tolist()
     c, rho = _obstacles(centres, radii)
-    poly = _region_edges(region) if region is not None else None
+    poly = region_edges(region) if region is not None else None
     return flow_core(sx, sy, gx, gy, c, rho, config, poly)
 
 
 def flow_core(sx, sy, gx, gy, c, rho, config, poly, tuples=None, horizon=math.inf) -> FlowPath:
     """:func:`flow_path` on inputs already validated (the engine's per-tick entry).
 
-    ``c (o, 2)``, ``rho (o,)`` are float arrays, ``poly`` is ``_region_edges(Q)`` or
+    ``c (o, 2)``, ``rho (o,)`` are float arrays, ``poly`` is ``region_edges(Q)`` or
     None; ``tuples``, when given, is ``_tuples(c, rho, config.d)`` prebuilt by the caller
     (o <= 8 only), sparing the array round trip.  No checks: garbage in, garbage out;
     everything outside the engine calls :func:`flow_path`.

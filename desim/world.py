@@ -20,7 +20,7 @@ from desim.detector import DetectorSample, SignTestDetector
 from desim.geometry import Tessellation, tessellate, voronoi_cell
 from desim.motion import FleetMotion, plan_horizon
 from desim.navigation import _SMALL as NAV_SMALL
-from desim.navigation import FlowPath, _region_edges, flow_core, project_goal
+from desim.navigation import FlowPath, flow_core, project_goal, region_edges
 from desim.recording import Recorder
 from desim.rng import Streams
 from desim.sensing import SMALL_FLEET, SmallSensing
@@ -165,7 +165,7 @@ class World:
                          self.obst_r + scenario.fleet.radius, scenario.navigation.d)
             if n <= SMALL_FLEET else None
         )  # fmt: skip
-        self._edges = _region_edges(self.region)
+        self._edges = region_edges(self.region)
         self._halfplanes = list(
             zip(self.normals[:, 0].tolist(), self.normals[:, 1].tolist(),
                 self.offsets.tolist(), strict=True)
