@@ -9,14 +9,14 @@ exits with status 2 before anything is written.
 
 from __future__ import annotations
 
-import tomllib
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from pydantic import ValidationError
 
 from desim.config import Scenario
+from scenarios import toml
+from scenarios.toml import parse_value
 
 __all__ = ["ScenarioError", "apply_overrides", "builtin_names", "load", "load_dict", "parse_value"]
 
@@ -27,82 +27,28 @@ class ScenarioError(ValueError):
 
 def builtin_names() -> list[str]:
     """Names of the built-in scenarios (files of `scenarios/builtin`)."""
-    root = resources.files("scenarios") / "builtin"
-    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
-
-
-def _builtin_text(name: str) -> str:
-    return (resources.files("scenarios") / "builtin" / f"{name}.toml").read_text()
+    return toml.builtin_names("builtin")
 
 
 def read_source(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
     """The raw TOML table of a built-in name or a file path, and a label for errors."""
-    text_name = str(name_or_path)
-    if text_name in builtin_names():
-        text, label = _builtin_text(text_name), text_name
-    else:
-        path = Path(name_or_path)
-        if not path.is_file():
-            raise ScenarioError(
-                f"scenario {text_name!r}: not a built-in name ({', '.join(builtin_names())}) "
-                "nor an existing file"
-            )
-        text, label = path.read_text(), str(path)
-    try:
-        return tomllib.loads(text), label
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{label}: invalid TOML: {exc}") from None
-
-
-def parse_value(text: str) -> Any:
-    """A ``--set`` value: any TOML value (``0.1``, ``true``, ``[1, 2]``), else a string."""
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text
+    data, label, _ = toml.read_toml(name_or_path, "builtin", "scenario", ScenarioError)
+    return data, label
 
 
 def apply_overrides(data: dict[str, Any], overrides: list[str], label: str) -> dict[str, Any]:
-    """Apply ``dotted.key=value`` overrides (list items by index: ``faults.0.start=2``)."""
+    """``data`` with ``dotted.key=value`` overrides applied (list items by index:
+    ``faults.0.start=2``); ``data`` itself is not changed."""
     for item in overrides:
         if "=" not in item:
             raise ScenarioError(f"{label}: --set {item!r}: expected key.path=value")
         key, _, raw = item.partition("=")
-        parts = key.strip().split(".")
-        if not all(parts):
-            raise ScenarioError(f"{label}: --set {item!r}: empty key component")
-        node: Any = data
-        for depth, part in enumerate(parts[:-1]):
-            where = ".".join(parts[: depth + 1])
-            if isinstance(node, list):
-                if not part.isdigit() or int(part) >= len(node):
-                    raise ScenarioError(f"{label}: --set {key}: no list item {where}")
-                node = node[int(part)]
-            elif isinstance(node, dict):
-                node = node.setdefault(part, {})
-            else:
-                raise ScenarioError(f"{label}: --set {key}: {where} is not a table")
-        last = parts[-1]
-        value = parse_value(raw.strip())
-        if isinstance(node, list):
-            if not last.isdigit() or int(last) >= len(node):
-                raise ScenarioError(f"{label}: --set {key}: no list item {last}")
-            node[int(last)] = value
-        elif isinstance(node, dict):
-            node[last] = value
-        else:
-            raise ScenarioError(f"{label}: --set {key}: parent is not a table")
+        key = key.strip()
+        try:
+            data = toml.set_path(data, toml.split_key(key), parse_value(raw.strip()), key)
+        except ValueError as exc:
+            raise ScenarioError(f"{label}: --set {exc}") from None
     return data
-
-
-def _one_line(exc: ValidationError, label: str, data: dict[str, Any]) -> str:
-    err = exc.errors()[0]
-    loc = ".".join(str(p) for p in err["loc"]) or "scenario"
-    msg = err["msg"].removeprefix("Value error, ")
-    value = err.get("input")
-    shown = "" if isinstance(value, dict) else f" (got {value!r})"
-    more = f" [+{len(exc.errors()) - 1} more]" if len(exc.errors()) > 1 else ""
-    return f"{label}: {loc}: {msg}{shown}{more}".replace("\n", " ")
 
 
 def load_dict(data: dict[str, Any], label: str = "scenario") -> Scenario:
@@ -110,7 +56,7 @@ def load_dict(data: dict[str, Any], label: str = "scenario") -> Scenario:
     try:
         return Scenario.model_validate(data)
     except ValidationError as exc:
-        raise ScenarioError(_one_line(exc, label, data)) from None
+        raise ScenarioError(toml.one_line(exc, label, "scenario")) from None
     except ValueError as exc:  # raised by validators outside pydantic's wrapping
         raise ScenarioError(f"{label}: {exc}".replace("\n", " ")) from None
 
@@ -124,7 +70,7 @@ def load(
     3
     """
     data, label = read_source(name_or_path)
-    apply_overrides(data, list(overrides or []), label)
+    data = apply_overrides(data, list(overrides or []), label)
     if seed is not None:
         data["seed"] = seed
     return load_dict(data, label)

@@ -33,9 +33,7 @@ import hashlib
 import itertools
 import json
 import math
-import tomllib
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -53,17 +51,18 @@ from pydantic import (
 
 from desim.config import Scenario
 from desim.rng import STREAM_IDS
+from scenarios import toml
 from scenarios.loader import ScenarioError, apply_overrides, load_dict, read_source
 
 __all__ = [
-    "Choice",
-    "LogUniform",
+    "ChoiceFactor",
+    "LogUniformFactor",
     "Plan",
     "PlannedRun",
     "SwarmSpec",
     "SweepError",
     "SweepSpec",
-    "Uniform",
+    "UniformFactor",
     "build_scenario",
     "builtin_sweep_names",
     "load_spec",
@@ -94,7 +93,7 @@ class _Frozen(BaseModel):
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 
 
-class Uniform(_Frozen):
+class UniformFactor(_Frozen):
     """``low + (high - low) * u``, ``u ~ U[0, 1)``."""
 
     dist: Literal["uniform"]
@@ -102,7 +101,7 @@ class Uniform(_Frozen):
     high: Finite
 
     @model_validator(mode="after")
-    def _order(self) -> Uniform:
+    def _order(self) -> UniformFactor:
         if not self.low < self.high:
             raise ValueError(f"low={self.low} must be below high={self.high}")
         return self
@@ -111,7 +110,7 @@ class Uniform(_Frozen):
         return float(self.low + (self.high - self.low) * rng.random())
 
 
-class LogUniform(_Frozen):
+class LogUniformFactor(_Frozen):
     """``exp(U[log low, log high))`` for positive bounds (rates, thresholds)."""
 
     dist: Literal["log-uniform"]
@@ -119,7 +118,7 @@ class LogUniform(_Frozen):
     high: Annotated[float, Field(gt=0, allow_inf_nan=False)]
 
     @model_validator(mode="after")
-    def _order(self) -> LogUniform:
+    def _order(self) -> LogUniformFactor:
         if not self.low < self.high:
             raise ValueError(f"low={self.low} must be below high={self.high}")
         return self
@@ -129,7 +128,7 @@ class LogUniform(_Frozen):
         return float(math.exp(lo + (hi - lo) * rng.random()))
 
 
-class Choice(_Frozen):
+class ChoiceFactor(_Frozen):
     """One of ``values`` (any TOML values), with optional relative ``weights``."""
 
     dist: Literal["choice"]
@@ -137,7 +136,7 @@ class Choice(_Frozen):
     weights: list[Annotated[float, Field(gt=0, allow_inf_nan=False)]] | None = None
 
     @model_validator(mode="after")
-    def _weights(self) -> Choice:
+    def _weights(self) -> ChoiceFactor:
         if self.weights is not None and len(self.weights) != len(self.values):
             raise ValueError(
                 f"weights has {len(self.weights)} entries for {len(self.values)} values"
@@ -149,7 +148,7 @@ class Choice(_Frozen):
         return copy.deepcopy(self.values[int(rng.choice(len(self.values), p=p))])
 
 
-class Grid(_Frozen):
+class GridFactor(_Frozen):
     """Every value is a point (a plain TOML list, or ``{grid = [...]}``)."""
 
     grid: list[Any] = Field(min_length=1)
@@ -158,15 +157,15 @@ class Grid(_Frozen):
 def _factor_kind(value: Any) -> str | None:
     if isinstance(value, dict):
         return "grid" if "grid" in value else value.get("dist")
-    return "grid" if isinstance(value, Grid) else getattr(value, "dist", None)
+    return "grid" if isinstance(value, GridFactor) else getattr(value, "dist", None)
 
 
 # Tagged so an error names the one kind the table is (not every union member's complaint).
 Factor = Annotated[
-    Annotated[Grid, Tag("grid")]
-    | Annotated[Uniform, Tag("uniform")]
-    | Annotated[LogUniform, Tag("log-uniform")]
-    | Annotated[Choice, Tag("choice")],
+    Annotated[GridFactor, Tag("grid")]
+    | Annotated[UniformFactor, Tag("uniform")]
+    | Annotated[LogUniformFactor, Tag("log-uniform")]
+    | Annotated[ChoiceFactor, Tag("choice")],
     Discriminator(_factor_kind),
 ]
 
@@ -421,7 +420,7 @@ class SweepSpec(_Frozen):
             clash = sorted(set(self.factors) & set(self.swarm.keys()))
             if clash:
                 raise ValueError(f"factor {clash[0]!r} is also drawn by swarm mode")
-        points = math.prod(len(f.grid) for f in self.factors.values() if isinstance(f, Grid))
+        points = math.prod(len(f.grid) for f in self.factors.values() if isinstance(f, GridFactor))
         if points * self.replications > _MAX_RUNS:
             raise ValueError(
                 f"{points} points x {self.replications} replications exceed {_MAX_RUNS} runs"
@@ -430,11 +429,11 @@ class SweepSpec(_Frozen):
 
     @property
     def grid_keys(self) -> list[str]:
-        return [k for k, f in self.factors.items() if isinstance(f, Grid)]
+        return [k for k, f in self.factors.items() if isinstance(f, GridFactor)]
 
     @property
     def random_keys(self) -> list[str]:
-        return sorted(k for k, f in self.factors.items() if not isinstance(f, Grid))
+        return sorted(k for k, f in self.factors.items() if not isinstance(f, GridFactor))
 
 
 @dataclass(frozen=True)
@@ -514,40 +513,12 @@ class Plan:
 
 def builtin_sweep_names() -> list[str]:
     """Names of the built-in sweep specs (files of ``scenarios/builtin/sweeps``)."""
-    root = resources.files("scenarios") / "builtin" / "sweeps"
-    if not root.is_dir():
-        return []
-    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".toml"))
+    return toml.builtin_names("builtin/sweeps")
 
 
 def read_spec(name_or_path: str | Path) -> tuple[dict[str, Any], str, Path | None]:
     """The raw TOML table of a built-in sweep name or path, a label, and its directory."""
-    text_name = str(name_or_path)
-    if text_name in builtin_sweep_names():
-        res = resources.files("scenarios") / "builtin" / "sweeps" / f"{text_name}.toml"
-        text, label, where = res.read_text(), text_name, None
-    else:
-        path = Path(name_or_path)
-        if not path.is_file():
-            names = ", ".join(builtin_sweep_names()) or "none"
-            raise SweepError(
-                f"sweep {text_name!r}: not a built-in sweep ({names}) nor an existing file"
-            )
-        text, label, where = path.read_text(), str(path), path.parent
-    try:
-        return tomllib.loads(text), label, where
-    except tomllib.TOMLDecodeError as exc:
-        raise SweepError(f"{label}: invalid TOML: {exc}") from None
-
-
-def _one_line(exc: ValidationError, label: str) -> str:
-    err = exc.errors()[0]
-    loc = ".".join(str(p) for p in err["loc"]) or "sweep"
-    msg = err["msg"].removeprefix("Value error, ")
-    value = err.get("input")
-    shown = "" if isinstance(value, dict) else f" (got {value!r})"
-    more = f" [+{len(exc.errors()) - 1} more]" if len(exc.errors()) > 1 else ""
-    return f"{label}: {loc}: {msg}{shown}{more}".replace("\n", " ")
+    return toml.read_toml(name_or_path, "builtin/sweeps", "sweep", SweepError)
 
 
 def load_spec(
@@ -562,28 +533,7 @@ def load_spec(
     try:
         return SweepSpec.model_validate(data), where
     except ValidationError as exc:
-        raise SweepError(_one_line(exc, label)) from None
-
-
-def _with_path(node: Any, parts: list[str], value: Any, dotted: str, depth: int = 0) -> Any:
-    """A copy of ``node`` with ``parts`` set to ``value``; only the path is copied.
-
-    The base table is shared by every run of a sweep, so copying just the containers
-    along the path (instead of a deep copy per run) keeps planning 10^4 runs fast.
-    """
-    if depth == len(parts):
-        return copy.deepcopy(value)
-    part, where = parts[depth], ".".join(parts[: depth + 1])
-    if isinstance(node, list):
-        if not part.isdigit() or int(part) >= len(node):
-            raise ValueError(f"{dotted}: no list item {where}")
-        out = list(node)
-        out[int(part)] = _with_path(node[int(part)], parts, value, dotted, depth + 1)
-        return out
-    if isinstance(node, dict):
-        child = node.get(part, {}) if depth + 1 < len(parts) else None
-        return {**node, part: _with_path(child, parts, value, dotted, depth + 1)}
-    raise ValueError(f"{dotted}: {'.'.join(parts[:depth])} is not a table")
+        raise SweepError(toml.one_line(exc, label, "sweep")) from None
 
 
 def build_scenario(base: dict[str, Any], params: dict[str, Any] | str, label: str) -> Scenario:
@@ -596,10 +546,7 @@ def build_scenario(base: dict[str, Any], params: dict[str, Any] | str, label: st
     data: Any = base
     try:
         for key in sorted(values):  # prefixes first: `network` before `network.loss`
-            parts = key.split(".")
-            if not all(parts):
-                raise ValueError(f"empty component in {key!r}")
-            data = _with_path(data, parts, values[key], key)
+            data = toml.set_path(data, toml.split_key(key), values[key], key)
     except ValueError as exc:
         raise SweepError(f"{label}: {exc}") from None
     return load_dict(data, label)
@@ -649,7 +596,7 @@ def make_plan(spec: SweepSpec, where: Path | None = None, label: str | None = No
             base_src = candidate
     try:
         base, base_label = read_source(base_src)
-        apply_overrides(base, list(spec.set), base_label)
+        base = apply_overrides(base, list(spec.set), base_label)
         rec = {k: v for k, v in spec.recording.model_dump().items() if v is not None}
         if rec:
             base.setdefault("recording", {}).update(rec)

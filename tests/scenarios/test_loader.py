@@ -82,9 +82,9 @@ def test_bad_overrides_are_scenario_errors(bad: str) -> None:
 
 
 def test_apply_overrides_creates_tables() -> None:
-    d: dict = {}
-    apply_overrides(d, ["a.b.c=1"], "x")
-    assert d == {"a": {"b": {"c": 1}}}
+    d: dict = {"a": {"x": 0}}
+    assert apply_overrides(d, ["a.b.c=1"], "x") == {"a": {"x": 0, "b": {"c": 1}}}
+    assert d == {"a": {"x": 0}}  # the input is not changed (only the path is copied)
 
 
 def test_cli_bad_input_exits_2_and_writes_nothing(tmp_path: Path, capsys) -> None:

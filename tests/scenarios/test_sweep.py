@@ -25,9 +25,9 @@ from scenarios.cli import main
 from scenarios.dataset import TABLES, encode_table
 from scenarios.runner import run_sweep
 from scenarios.sweep import (
-    LogUniform,
+    LogUniformFactor,
     SweepError,
-    Uniform,
+    UniformFactor,
     build_scenario,
     load_spec,
     make_plan,
@@ -163,8 +163,8 @@ def test_random_factors_reproducible_bounded_and_independent() -> None:
     width=st.floats(1e-3, 5, allow_nan=False),
 )
 def test_uniform_and_log_uniform_draws_within_bounds(seed: int, low: float, width: float) -> None:
-    u = Uniform(dist="uniform", low=low, high=low + width)
-    g = LogUniform(dist="log-uniform", low=width, high=2 * width + 1)
+    u = UniformFactor(dist="uniform", low=low, high=low + width)
+    g = LogUniformFactor(dist="log-uniform", low=width, high=2 * width + 1)
     for dist in (u, g):
         draws = [dist.draw(np.random.default_rng([seed, k])) for k in range(5)]
         assert all(dist.low <= d <= dist.high for d in draws)
