@@ -18,13 +18,14 @@ import simpy
 from desim.config import Scenario
 from desim.detector import DetectorSample, SignTestDetector
 from desim.geometry import Tessellation, tessellate, voronoi_cell
+from desim.knowledge import Knowledge
 from desim.motion import FleetMotion, plan_horizon
 from desim.navigation import _SMALL as NAV_SMALL
 from desim.navigation import FlowPath, flow_core, project_goal, region_edges
 from desim.recording import Recorder
 from desim.rng import Streams
 from desim.sensing import SMALL_FLEET, SmallSensing
-from desim.vehicles import Plans, clamp_list, clamp_to_region
+from desim.vehicles import Plans
 
 if TYPE_CHECKING:
     from desim.network import Channel
@@ -133,9 +134,7 @@ class World:
         self.detectors = [SignTestDetector(scenario.detector) for _ in range(n)]
         self.detector_samples: list[DetectorSample | None] = [None] * n
         self.protocol_state: list[str] = ["-"] * n
-        # Beacon knowledge: last heard position and time of each peer, per vehicle.
-        self.heard_pos = np.repeat(pos[None, :, :], n, axis=0) if n <= 2000 else None
-        self.heard_t = np.full((n, n), -np.inf) if n <= 2000 else None
+        self.knowledge = Knowledge(scenario, streams, pos, self.normals, self.offsets)
         # Callbacks (vehicle, kind) for local events: "fault_detected",
         # "recovery_detected" (detector) and "waypoint_reached" (planner).  The radio
         # subscribes when the help protocol runs; the world itself knows no protocol.
@@ -166,10 +165,6 @@ class World:
             if n <= SMALL_FLEET else None
         )  # fmt: skip
         self._edges = region_edges(self.region)
-        self._halfplanes = list(
-            zip(self.normals[:, 0].tolist(), self.normals[:, 1].tolist(),
-                self.offsets.tolist(), strict=True)
-        )  # fmt: skip
         self._exact = scenario.sensing.knowledge == "oracle" and scenario.sensing.noise_sigma == 0
         self.horizon = plan_horizon(scenario)
 
@@ -187,9 +182,7 @@ class World:
 
     def hear(self, i: int, src: int, x: float, y: float) -> None:
         """Vehicle ``i`` received ``src``'s position beacon now (knowledge ``beacons``)."""
-        if self.heard_t is not None and self.heard_pos is not None:
-            self.heard_t[i, src] = self.env.now
-            self.heard_pos[i, src] = (x, y)
+        self.knowledge.hear(i, src, x, y, self.env.now)
 
     # ------------------------------------------------------------------- motion
     @property
@@ -217,54 +210,13 @@ class World:
 
     # ----------------------------------------------------------------- knowledge
     def measure(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        """Positions (n, 2) as vehicle ``i`` knows them, and the mask (n,) of known peers.
-
-        ``oracle``: the seed's camera system, every live vehicle's true position (dead
-        vehicles are ignored by their peers), plus Gaussian noise from vehicle i's own
-        stream.  ``beacons``: the last position heard from each peer within the beacon
-        timeout; i's own position is measured directly.
-        """
-        sensing = self.sc.sensing
-        if sensing.knowledge == "oracle":
-            known = self.alive.copy()
-            P = self.pos
-            if sensing.noise_sigma > 0:
-                rng = self.streams.get("vehicle", i)
-                P = P + sensing.noise_sigma * rng.standard_normal(P.shape)
-                self._clamp(P)
-        else:
-            assert self.heard_t is not None and self.heard_pos is not None
-            known = self.env.now - self.heard_t[i] <= sensing.beacon_timeout
-            P = self.heard_pos[i].copy()
-            P[i] = self.pos[i]
-            if sensing.noise_sigma > 0:
-                rng = self.streams.get("vehicle", i)
-                P[i] = P[i] + sensing.noise_sigma * rng.standard_normal(2)
-                self._clamp(P[i : i + 1])
-        known[i] = True
-        return P, known
-
-    def _clamp(self, P: np.ndarray) -> None:
-        clamp_to_region(P, self.normals, self.offsets)
+        """Positions (n, 2) as vehicle ``i`` knows them, and the mask (n,) of known peers
+        (:class:`desim.knowledge.Knowledge`)."""
+        return self.knowledge.measure(i, self.pos, self.alive, self.env.now)
 
     def _measure_lists(self, i: int) -> tuple[list, list, bool]:
         """:meth:`measure` as Python lists (small fleets), and whether P is the truth."""
-        sensing = self.sc.sensing
-        if sensing.knowledge != "oracle":
-            P_arr, known_arr = self.measure(i)
-            return P_arr.tolist(), known_arr.tolist(), False
-        known = self.alive.tolist()
-        known[i] = True
-        if sensing.noise_sigma > 0:
-            z = self.streams.get("vehicle", i).standard_normal(self.motion.pos.shape).tolist()
-            sig = sensing.noise_sigma
-            P = [
-                [x + sig * a, y + sig * b]
-                for (x, y), (a, b) in zip(self.pos.tolist(), z, strict=True)
-            ]
-            clamp_list(P, self._halfplanes)
-            return P, known, False
-        return self.pos.tolist(), known, True
+        return self.knowledge.measure_lists(i, self.pos, self.alive, self.env.now)
 
     def tessellation(self) -> Tessellation:
         """Cells, centroids and costs of the true positions of live vehicles (cached)."""
