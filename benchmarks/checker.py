@@ -50,6 +50,9 @@ CONFIGS: dict[str, tuple[dict, bool]] = {
     # --requesters 1 --helpers 2 --loss --duplication
     "one requester, loss+dup": ({"requesters": 1, "helpers": 2, "loss": True,
                                  "duplication": True}, False),
+    # --requesters 2 --helpers 1 --loss --duplication
+    "two requesters, one helper, loss+dup": ({"requesters": 2, "helpers": 1, "loss": True,
+                                              "duplication": True}, False),
     # --requesters 2 --helpers 2 --loss --duplication
     "two requesters, loss+dup": ({"requesters": 2, "helpers": 2, "loss": True,
                                   "duplication": True}, True),
