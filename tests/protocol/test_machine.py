@@ -430,7 +430,9 @@ def _params():
             yield pytest.param(variant, *case[2:], id=f"{variant}-{case[0]}")
 
 
-@pytest.mark.parametrize(("variant", "start", "event", "row", "path", "acts", "check"), _params())
+@pytest.mark.parametrize(
+    ("variant", "start", "event", "row", "path", "acts", "check"), list(_params())
+)
 def test_row(variant, start, event, row, path, acts, check):
     config = ProtocolConfig(variant=variant, exit_on_waypoint=check == "exit")
     new, actions, transitions = step(start, event, config)
