@@ -4,6 +4,6 @@ Public API: :func:`load` a built-in name or TOML path into a :class:`desim.confi
 """
 
 from scenarios.loader import ScenarioError, builtin_names, load
-from scenarios.runner import sweep
+from scenarios.runner import run_sweep
 
-__all__ = ["ScenarioError", "builtin_names", "load", "sweep"]
+__all__ = ["ScenarioError", "builtin_names", "load", "run_sweep"]

@@ -14,35 +14,31 @@ the driver alone writes them, atomically, under the chunk's deterministic name
 * each run depends only on (base scenario, its parameters, root seed, run id), so the
   local engine and Dask give the same tables bit for bit (only ``wall_s`` differs).
 
-Engines: ``workers=0`` runs in this process (debugging), ``workers=N`` uses N spawned
-processes, ``scheduler="tcp://host:port"`` an existing Dask cluster (its workers must
-import this same code), ``dask_local=N`` a loopback ``distributed.LocalCluster``.
+Engines (:mod:`scenarios.engines`): ``workers=0`` runs in this process (debugging),
+``workers=N`` uses N spawned processes, ``scheduler="tcp://host:port"`` an existing Dask
+cluster (its workers must import this same code), ``dask_local=N`` a loopback
+``distributed.LocalCluster``.  What a worker does with one chunk: :mod:`scenarios.chunks`.
 """
 
 from __future__ import annotations
 
 import contextlib
 import json
-import multiprocessing as mp
-import os
 import shlex
 import signal
 import subprocess
 import sys
 import threading
 import time
-import traceback
 from collections.abc import Iterator
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-import pandas as pd
-import pyarrow as pa
 import pyarrow.parquet as pq
 
+from scenarios.chunks import ChunkTask, shard_name
 from scenarios.dataset import (
     TABLES,
     atomic_write_bytes,
@@ -51,71 +47,12 @@ from scenarios.dataset import (
     write_json,
     write_shard_bytes,
 )
-from scenarios.sweep import (
-    Plan,
-    PlannedRun,
-    SweepError,
-    SweepSpec,
-    build_scenario,
-    load_spec,
-    make_plan,
-)
+from scenarios.engines import Engine, InlineEngine, make_engine
+from scenarios.sweep import Plan, SweepError, SweepSpec, load_spec, make_plan
 
-__all__ = [
-    "ChunkOutput",
-    "ChunkTask",
-    "SweepFailed",
-    "SweepInterrupted",
-    "SweepReport",
-    "run_chunk",
-    "run_sweep",
-    "sweep",
-]
+__all__ = ["SweepFailed", "SweepInterrupted", "SweepReport", "run_sweep"]
 
 FORMAT = "desim-sweep/1"
-_STR = pa.large_string()  # what pandas' "string" dtype becomes, so shards agree
-#: `runs` columns the engine and the runner produce, with fixed types: error rows (mostly
-#: nulls) and empty lists must not change a shard's schema.
-RUN_COLUMNS: dict[str, pa.DataType] = {
-    "run_id": pa.int64(),
-    "point": pa.int64(),
-    "replicate": pa.int64(),
-    "seed": pa.int64(),
-    "status": _STR,
-    "scenario": _STR,
-    "n_vehicles": pa.int64(),
-    "help": pa.bool_(),
-    "initial_cost": pa.float64(),
-    "final_cost": pa.float64(),
-    "no_help_final_cost": pa.float64(),
-    "faults_injected": pa.int64(),
-    "detection_latencies": pa.list_(pa.float64()),
-    "detection_latency_mean": pa.float64(),
-    "detection_latency_max": pa.float64(),
-    "detections": pa.int64(),
-    "false_alarms": pa.int64(),
-    "missed_detections": pa.int64(),
-    **{
-        f"messages_{fate}": pa.int64()
-        for fate in (
-            "delivered",
-            "dropped_loss",
-            "dropped_partition",
-            "dropped_range",
-            "duplicated",
-            "undeliverable",
-            "sent",
-        )
-    },
-    "event_digest": _STR,
-    "n_events": pa.int64(),
-    "wall_s": pa.float64(),
-    "error": _STR,
-    "traceback": _STR,
-    "replay": _STR,
-    "swarm": _STR,
-}
-_TAGS = {"bool": pa.bool_(), "int64": pa.int64(), "float64": pa.float64(), "string": _STR}
 
 
 class SweepInterrupted(Exception):
@@ -128,36 +65,8 @@ class SweepFailed(RuntimeError):
 
 
 @dataclass(frozen=True)
-class ChunkTask:
-    """Everything a worker needs to run one chunk (picklable, no file system access)."""
-
-    chunk: int
-    base: dict[str, Any]
-    runs: tuple[PlannedRun, ...]
-    root_seed: int
-    baseline: bool
-    columns: tuple[tuple[str, str], ...]
-    replay_dir: str
-
-    @property
-    def shard(self) -> str:
-        return shard_name(self.chunk)
-
-
-@dataclass(frozen=True)
-class ChunkOutput:
-    """A chunk's tables as Parquet bytes, its run statuses and its compute time."""
-
-    chunk: int
-    blobs: dict[str, bytes]
-    statuses: tuple[str, ...]
-    errors: tuple[tuple[int, str], ...]
-    compute_s: float
-
-
-@dataclass(frozen=True)
 class SweepReport:
-    """Outcome of one :func:`sweep` call; counts are over the whole dataset."""
+    """Outcome of one :func:`run_sweep` call; counts are over the whole dataset."""
 
     out: Path
     name: str
@@ -179,259 +88,6 @@ class SweepReport:
         # the source already carries its --set overrides, quoted
         src = self.source if " --set " in self.source else shlex.quote(self.source)
         return f"desim sweep {src} --out {shlex.quote(str(self.out))}"
-
-
-def shard_name(chunk: int) -> str:
-    return f"chunk-{chunk:06d}"
-
-
-# --------------------------------------------------------------------------- worker side
-
-
-def _worker_init() -> None:
-    # The driver owns Ctrl-C: it terminates workers itself, so they must not die on it
-    # mid-chunk with a traceback each.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
-def _run_one(task: ChunkTask, pr: PlannedRun) -> tuple[dict[str, Any], dict | None]:
-    from desim.engine import simulate
-    from desim.rng import run_seed_sequence
-
-    t0 = time.perf_counter()
-    sc = None
-    try:
-        sc = build_scenario(task.base, pr.params, f"run {pr.run_id}")
-        seq = run_seed_sequence(task.root_seed, pr.run_id)
-        res = simulate(
-            sc, task.root_seed, run_id=pr.run_id, seed_sequence=seq, baseline=task.baseline
-        )
-        row = dict(res.run)
-        tables = {"events": res.events, "timeseries": res.timeseries,
-                  "detector": res.detector, "messages": res.messages}  # fmt: skip
-    except Exception as exc:
-        row = {
-            "run_id": pr.run_id,
-            "seed": task.root_seed,
-            "status": "error",
-            "error": f"{type(exc).__name__}: {exc}",
-            "traceback": traceback.format_exc(),
-            "replay": f"desim replay {shlex.quote(task.replay_dir)} {pr.run_id}",
-            "wall_s": time.perf_counter() - t0,
-        }
-        if sc is not None:
-            flat = {k: v for k, v in sc.flat().items() if k not in ("name", "seed")}
-            row |= flat | {"scenario": sc.name, "n_vehicles": sc.fleet.size, "help": sc.help}
-        tables = None
-    row |= {"point": pr.point, "replicate": pr.replicate, "swarm": pr.swarm}
-    return row, tables
-
-
-def _coerce(value: Any, typ: pa.DataType) -> Any:
-    if value is None:
-        return None
-    if typ == _STR and not isinstance(value, str):
-        return str(value)
-    if typ == pa.int64() and isinstance(value, float):
-        return int(value) if value.is_integer() else None
-    return value
-
-
-def _infer(values: list[Any]) -> pa.DataType:
-    kinds = {type(v) for v in values if v is not None}
-    if kinds <= {bool}:
-        return pa.bool_() if kinds else _STR
-    if kinds <= {int}:
-        return pa.int64()
-    if kinds <= {int, float}:
-        return pa.float64()
-    if kinds <= {list}:
-        return pa.list_(pa.float64())
-    return _STR
-
-
-def runs_table(rows: list[dict[str, Any]], columns: tuple[tuple[str, str], ...]) -> pa.Table:
-    """The `runs` shard with the fixed schema: known columns, then the plan's parameters.
-
-    Columns unknown to :data:`RUN_COLUMNS` and to the plan (figures a newer engine adds)
-    are appended, sorted, with a type inferred from this chunk's values.
-    """
-    params = {k: _TAGS[t] for k, t in columns if k not in RUN_COLUMNS}
-    schema: dict[str, pa.DataType] = dict(RUN_COLUMNS)
-    extra = sorted({k for r in rows for k in r} - schema.keys() - params.keys())
-    for k in extra:
-        schema[k] = _infer([r.get(k) for r in rows])
-    schema |= params
-    arrays = []
-    for name, typ in schema.items():
-        values = [_coerce(r.get(name), typ) for r in rows]
-        try:
-            arrays.append(pa.array(values, type=typ))
-        except (pa.ArrowInvalid, pa.ArrowTypeError, OverflowError):
-            arrays.append(pa.array([None if v is None else str(v) for v in values], type=_STR))
-    return pa.Table.from_arrays(arrays, names=list(schema))
-
-
-def _empty(table: str) -> pd.DataFrame:
-    from desim.engine import MESSAGE_COLUMNS
-    from desim.recording import DETECTOR_COLUMNS, EVENT_COLUMNS, TIMESERIES_COLUMNS
-
-    cols = {
-        "events": EVENT_COLUMNS,
-        "timeseries": TIMESERIES_COLUMNS,
-        "detector": DETECTOR_COLUMNS,
-        "messages": MESSAGE_COLUMNS,
-    }[table]
-    return pd.DataFrame({c: pd.Series(dtype=t) for c, t in cols.items()})
-
-
-def run_chunk(task: ChunkTask) -> ChunkOutput:
-    """Run one chunk's runs in order and encode its shard (the worker's whole job)."""
-    t0 = time.perf_counter()
-    rows: list[dict[str, Any]] = []
-    parts: dict[str, list[pd.DataFrame]] = {t: [] for t in TABLES if t != "runs"}
-    for pr in task.runs:
-        row, tables = _run_one(task, pr)
-        rows.append(row)
-        if tables is not None:
-            for name, frames in parts.items():
-                if len(tables[name]):
-                    frames.append(tables[name])
-    blobs = {
-        name: encode_table(pd.concat(frames, ignore_index=True) if frames else _empty(name))
-        for name, frames in parts.items()
-    }
-    blobs["runs"] = encode_table(runs_table(rows, task.columns))
-    errors = tuple((r["run_id"], r["error"]) for r in rows if r["status"] == "error")
-    statuses = tuple(str(r["status"]) for r in rows)
-    return ChunkOutput(task.chunk, blobs, statuses, errors, time.perf_counter() - t0)
-
-
-# --------------------------------------------------------------------------- engines
-
-_WINDOW = 2  # chunks in flight per worker: one running, one queued so none idles
-
-
-def _take(it: Iterator[ChunkTask], n: int) -> list[ChunkTask]:
-    return [t for _, t in zip(range(n), it, strict=False)]
-
-
-class _Inline:
-    def __init__(self) -> None:
-        self.workers = 1
-
-    def run(self, tasks: list[ChunkTask]) -> Iterator[ChunkOutput]:
-        for task in tasks:
-            yield run_chunk(task)
-
-    def close(self, terminate: bool = False) -> None:
-        pass
-
-
-class _Local:
-    def __init__(self, workers: int) -> None:
-        self.workers = workers
-        self.closed = False
-        self.pool = ProcessPoolExecutor(
-            workers, mp_context=mp.get_context("spawn"), initializer=_worker_init
-        )
-
-    def run(self, tasks: list[ChunkTask]) -> Iterator[ChunkOutput]:
-        # A bounded window of submitted chunks, so finished results (Parquet bytes) are
-        # dropped as soon as written instead of accumulating with their futures.
-        todo = iter(tasks)
-        pending: set[Any] = set()
-        while True:
-            while len(pending) < _WINDOW * self.workers and (task := next(todo, None)):
-                pending.add(self.pool.submit(run_chunk, task))
-            if not pending:
-                return
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in done:
-                yield fut.result()
-
-    def close(self, terminate: bool = False) -> None:
-        if self.closed:
-            return
-        self.closed = True
-        if terminate:
-            # Python 3.11 has no public way to kill pool workers mid-task.
-            procs = list((getattr(self.pool, "_processes", None) or {}).values())
-            for proc in procs:
-                proc.terminate()
-            for proc in procs:
-                proc.join(timeout=10)
-        self.pool.shutdown(wait=not terminate, cancel_futures=True)
-
-
-class _Dask:
-    def __init__(self, scheduler: str | None, n_local: int | None) -> None:
-        try:
-            from distributed import Client, LocalCluster
-        except ImportError:
-            raise SweepError("Dask engine needs `pip install 'desim[dask]'`") from None
-        self.cluster = None
-        if scheduler is not None:
-            try:
-                self.client = Client(scheduler, timeout="10s")
-            except (OSError, TimeoutError) as exc:
-                raise SweepError(f"--scheduler {scheduler!r}: cannot connect: {exc}") from None
-        else:
-            import logging
-
-            self.cluster = LocalCluster(
-                n_workers=n_local,
-                threads_per_worker=1,
-                processes=True,
-                host="127.0.0.1",
-                dashboard_address=None,
-                silence_logs=logging.ERROR,
-            )
-            self.client = Client(self.cluster)
-        self.workers = max(1, len(self.client.scheduler_info()["workers"]))
-        self.window = _WINDOW * self.workers
-        self.futures: set = set()
-
-    def run(self, tasks: list[ChunkTask]) -> Iterator[ChunkOutput]:
-        from distributed import as_completed as dask_completed
-
-        todo = iter(tasks)
-        first = [self.client.submit(run_chunk, t, pure=False) for t in _take(todo, self.window)]
-        self.futures = set(first)
-        ready = dask_completed(first)
-        for fut in ready:
-            out = fut.result()
-            fut.release()
-            self.futures.discard(fut)
-            for task in _take(todo, 1):
-                nxt = self.client.submit(run_chunk, task, pure=False)
-                self.futures.add(nxt)
-                ready.add(nxt)
-            yield out
-
-    def close(self, terminate: bool = False) -> None:
-        with contextlib.suppress(Exception):
-            if self.futures:
-                self.client.cancel(list(self.futures))
-            self.client.close()
-            if self.cluster is not None:
-                self.cluster.close()
-
-
-def _engine(workers: int | None, scheduler: str | None, dask_local: int | None, n_tasks: int):
-    if scheduler is not None and dask_local is not None:
-        raise SweepError("--scheduler and --dask-local are exclusive")
-    if workers is not None and (scheduler is not None or dask_local is not None):
-        raise SweepError("--workers applies to local processes, not to Dask")
-    if dask_local is not None and dask_local < 1:
-        raise SweepError(f"--dask-local must be >= 1, got {dask_local}")
-    if scheduler is not None or dask_local is not None:
-        return _Dask(scheduler, dask_local)
-    if workers is None:
-        workers = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
-    if workers < 0:
-        raise SweepError(f"--workers must be >= 0, got {workers}")
-    return _Inline() if workers == 0 else _Local(max(1, min(workers, n_tasks)))
 
 
 @contextlib.contextmanager
@@ -632,24 +288,6 @@ def _status_counts(out: Path, chunks: set[int]) -> tuple[dict[str, int], list[tu
 # --------------------------------------------------------------------------- the API
 
 
-def sweep(
-    spec_or_path: SweepSpec | str | Path | dict[str, Any],
-    out: str | Path,
-    workers: int | None = None,
-    scheduler: str | None = None,
-    dask_local: int | None = None,
-    resume: bool = False,
-    limit: int | None = None,
-    progress: bool = True,
-) -> Path:
-    """Run (or complete) a sweep into the dataset directory ``out``; returns ``out``.
-
-    See :func:`run_sweep`, which also returns the counts.  Local workers are spawned
-    processes: a script calling this must guard it with ``if __name__ == "__main__":``.
-    """
-    return run_sweep(spec_or_path, out, workers, scheduler, dask_local, resume, limit, progress).out
-
-
 def run_sweep(
     spec_or_path: SweepSpec | str | Path | dict[str, Any],
     out: str | Path,
@@ -704,7 +342,7 @@ def run_sweep(
             picked.append(c)
             n += len(plan.chunk_runs(c))
         todo = picked
-    engine = _engine(workers, scheduler, dask_local, len(todo)) if todo else _Inline()
+    engine = make_engine(workers, scheduler, dask_local, len(todo)) if todo else InlineEngine()
     try:
         if stored is None:
             _write_metadata(out, plan, source)
@@ -740,7 +378,7 @@ def run_sweep(
 
 
 def _drive(
-    engine: Any,
+    engine: Engine,
     tasks: list[ChunkTask],
     out: Path,
     plan: Plan,

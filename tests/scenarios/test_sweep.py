@@ -379,15 +379,17 @@ def test_an_engine_failure_keeps_finished_chunks_and_resumes(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     import scenarios.runner as runner
+    from scenarios.chunks import run_chunk
+    from scenarios.engines import InlineEngine
 
-    class DiesAfterOneChunk(runner._Inline):
+    class DiesAfterOneChunk(InlineEngine):
         def run(self, tasks):  # like a worker process killed by the OOM killer
-            yield runner.run_chunk(tasks[0])
+            yield run_chunk(tasks[0])
             raise BrokenPipeError("worker died")
 
     spec = {**SPEC, "replications": 5, "chunk_size": 3}  # 10 runs, 4 chunks
     out = tmp_path / "ds"
-    monkeypatch.setattr(runner, "_engine", lambda *a: DiesAfterOneChunk())
+    monkeypatch.setattr(runner, "make_engine", lambda *a: DiesAfterOneChunk())
     with pytest.raises(runner.SweepFailed, match=r"worker died.*3 of 10 runs.*--resume"):
         run_sweep(spec, out, progress=False)
     assert [p.name for p in (out / "runs").iterdir()] == ["chunk-000000.parquet"]

@@ -1,0 +1,229 @@
+"""One chunk of a sweep, as a worker runs it: its task, its runs, its tables as bytes.
+
+A chunk is a contiguous block of a plan's run ids (:mod:`scenarios.sweep`).  A worker
+gets a :class:`ChunkTask` (picklable, no file system access), simulates each run (a
+run that raises becomes a ``status = "error"`` row with its traceback and the replay
+command) and returns a :class:`ChunkOutput`: the five tables encoded as zstd Parquet
+bytes with the fixed ``runs`` schema (:data:`RUN_COLUMNS`), which the driver alone
+writes (:mod:`scenarios.runner`).  The execution engines are in :mod:`scenarios.engines`.
+"""
+
+from __future__ import annotations
+
+import shlex
+import signal
+import time
+import traceback
+from dataclasses import dataclass
+from typing import Any
+
+import pandas as pd
+import pyarrow as pa
+
+from scenarios.dataset import TABLES, encode_table
+from scenarios.sweep import PlannedRun, build_scenario
+
+__all__ = [
+    "RUN_COLUMNS",
+    "ChunkOutput",
+    "ChunkTask",
+    "run_chunk",
+    "runs_table",
+    "shard_name",
+    "worker_init",
+]
+
+_STR = pa.large_string()  # what pandas' "string" dtype becomes, so shards agree
+#: `runs` columns the engine and the runner produce, with fixed types: error rows (mostly
+#: nulls) and empty lists must not change a shard's schema.
+RUN_COLUMNS: dict[str, pa.DataType] = {
+    "run_id": pa.int64(),
+    "point": pa.int64(),
+    "replicate": pa.int64(),
+    "seed": pa.int64(),
+    "status": _STR,
+    "scenario": _STR,
+    "n_vehicles": pa.int64(),
+    "help": pa.bool_(),
+    "initial_cost": pa.float64(),
+    "final_cost": pa.float64(),
+    "no_help_final_cost": pa.float64(),
+    "faults_injected": pa.int64(),
+    "detection_latencies": pa.list_(pa.float64()),
+    "detection_latency_mean": pa.float64(),
+    "detection_latency_max": pa.float64(),
+    "detections": pa.int64(),
+    "false_alarms": pa.int64(),
+    "missed_detections": pa.int64(),
+    **{
+        f"messages_{fate}": pa.int64()
+        for fate in (
+            "delivered",
+            "dropped_loss",
+            "dropped_partition",
+            "dropped_range",
+            "duplicated",
+            "undeliverable",
+            "sent",
+        )
+    },
+    "event_digest": _STR,
+    "n_events": pa.int64(),
+    "wall_s": pa.float64(),
+    "error": _STR,
+    "traceback": _STR,
+    "replay": _STR,
+    "swarm": _STR,
+}
+_TAGS = {"bool": pa.bool_(), "int64": pa.int64(), "float64": pa.float64(), "string": _STR}
+
+
+@dataclass(frozen=True)
+class ChunkTask:
+    """Everything a worker needs to run one chunk (picklable, no file system access)."""
+
+    chunk: int
+    base: dict[str, Any]
+    runs: tuple[PlannedRun, ...]
+    root_seed: int
+    baseline: bool
+    columns: tuple[tuple[str, str], ...]
+    replay_dir: str
+
+    @property
+    def shard(self) -> str:
+        return shard_name(self.chunk)
+
+
+@dataclass(frozen=True)
+class ChunkOutput:
+    """A chunk's tables as Parquet bytes, its run statuses and its compute time."""
+
+    chunk: int
+    blobs: dict[str, bytes]
+    statuses: tuple[str, ...]
+    errors: tuple[tuple[int, str], ...]
+    compute_s: float
+
+
+def shard_name(chunk: int) -> str:
+    return f"chunk-{chunk:06d}"
+
+
+def worker_init() -> None:
+    # The driver owns Ctrl-C: it terminates workers itself, so they must not die on it
+    # mid-chunk with a traceback each.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _run_one(task: ChunkTask, pr: PlannedRun) -> tuple[dict[str, Any], dict | None]:
+    from desim.engine import simulate
+    from desim.rng import run_seed_sequence
+
+    t0 = time.perf_counter()
+    sc = None
+    try:
+        sc = build_scenario(task.base, pr.params, f"run {pr.run_id}")
+        seq = run_seed_sequence(task.root_seed, pr.run_id)
+        res = simulate(
+            sc, task.root_seed, run_id=pr.run_id, seed_sequence=seq, baseline=task.baseline
+        )
+        row = dict(res.run)
+        tables = {"events": res.events, "timeseries": res.timeseries,
+                  "detector": res.detector, "messages": res.messages}  # fmt: skip
+    except Exception as exc:
+        row = {
+            "run_id": pr.run_id,
+            "seed": task.root_seed,
+            "status": "error",
+            "error": f"{type(exc).__name__}: {exc}",
+            "traceback": traceback.format_exc(),
+            "replay": f"desim replay {shlex.quote(task.replay_dir)} {pr.run_id}",
+            "wall_s": time.perf_counter() - t0,
+        }
+        if sc is not None:
+            flat = {k: v for k, v in sc.flat().items() if k not in ("name", "seed")}
+            row |= flat | {"scenario": sc.name, "n_vehicles": sc.fleet.size, "help": sc.help}
+        tables = None
+    row |= {"point": pr.point, "replicate": pr.replicate, "swarm": pr.swarm}
+    return row, tables
+
+
+def _coerce(value: Any, typ: pa.DataType) -> Any:
+    if value is None:
+        return None
+    if typ == _STR and not isinstance(value, str):
+        return str(value)
+    if typ == pa.int64() and isinstance(value, float):
+        return int(value) if value.is_integer() else None
+    return value
+
+
+def _infer(values: list[Any]) -> pa.DataType:
+    kinds = {type(v) for v in values if v is not None}
+    if kinds <= {bool}:
+        return pa.bool_() if kinds else _STR
+    if kinds <= {int}:
+        return pa.int64()
+    if kinds <= {int, float}:
+        return pa.float64()
+    if kinds <= {list}:
+        return pa.list_(pa.float64())
+    return _STR
+
+
+def runs_table(rows: list[dict[str, Any]], columns: tuple[tuple[str, str], ...]) -> pa.Table:
+    """The `runs` shard with the fixed schema: known columns, then the plan's parameters.
+
+    Columns unknown to :data:`RUN_COLUMNS` and to the plan (figures a newer engine adds)
+    are appended, sorted, with a type inferred from this chunk's values.
+    """
+    params = {k: _TAGS[t] for k, t in columns if k not in RUN_COLUMNS}
+    schema: dict[str, pa.DataType] = dict(RUN_COLUMNS)
+    extra = sorted({k for r in rows for k in r} - schema.keys() - params.keys())
+    for k in extra:
+        schema[k] = _infer([r.get(k) for r in rows])
+    schema |= params
+    arrays = []
+    for name, typ in schema.items():
+        values = [_coerce(r.get(name), typ) for r in rows]
+        try:
+            arrays.append(pa.array(values, type=typ))
+        except (pa.ArrowInvalid, pa.ArrowTypeError, OverflowError):
+            arrays.append(pa.array([None if v is None else str(v) for v in values], type=_STR))
+    return pa.Table.from_arrays(arrays, names=list(schema))
+
+
+def _empty(table: str) -> pd.DataFrame:
+    from desim.engine import MESSAGE_COLUMNS
+    from desim.recording import DETECTOR_COLUMNS, EVENT_COLUMNS, TIMESERIES_COLUMNS
+
+    cols = {
+        "events": EVENT_COLUMNS,
+        "timeseries": TIMESERIES_COLUMNS,
+        "detector": DETECTOR_COLUMNS,
+        "messages": MESSAGE_COLUMNS,
+    }[table]
+    return pd.DataFrame({c: pd.Series(dtype=t) for c, t in cols.items()})
+
+
+def run_chunk(task: ChunkTask) -> ChunkOutput:
+    """Run one chunk's runs in order and encode its shard (the worker's whole job)."""
+    t0 = time.perf_counter()
+    rows: list[dict[str, Any]] = []
+    parts: dict[str, list[pd.DataFrame]] = {t: [] for t in TABLES if t != "runs"}
+    for pr in task.runs:
+        row, tables = _run_one(task, pr)
+        rows.append(row)
+        if tables is not None:
+            for name, frames in parts.items():
+                if len(tables[name]):
+                    frames.append(tables[name])
+    blobs = {
+        name: encode_table(pd.concat(frames, ignore_index=True) if frames else _empty(name))
+        for name, frames in parts.items()
+    }
+    blobs["runs"] = encode_table(runs_table(rows, task.columns))
+    errors = tuple((r["run_id"], r["error"]) for r in rows if r["status"] == "error")
+    statuses = tuple(str(r["status"]) for r in rows)
+    return ChunkOutput(task.chunk, blobs, statuses, errors, time.perf_counter() - t0)
