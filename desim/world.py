@@ -9,7 +9,6 @@ pure functions/objects called from here.
 
 from __future__ import annotations
 
-import math
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -17,14 +16,13 @@ import simpy
 
 from desim.config import Scenario
 from desim.detector import DetectorSample, SignTestDetector
-from desim.geometry import Tessellation, tessellate, voronoi_cell
+from desim.geometry import Tessellation, tessellate
 from desim.knowledge import Knowledge
-from desim.motion import FleetMotion, plan_horizon
-from desim.navigation import _SMALL as NAV_SMALL
-from desim.navigation import FlowPath, flow_core, project_goal, region_edges
+from desim.motion import FleetMotion
+from desim.navigation import FlowPath
+from desim.planning import Planner, make_planner
 from desim.recording import Recorder
 from desim.rng import Streams
-from desim.sensing import SMALL_FLEET, SmallSensing
 from desim.vehicles import Plans
 
 if TYPE_CHECKING:
@@ -32,11 +30,7 @@ if TYPE_CHECKING:
     from desim.radio import ProtocolDriver
     from protocol.invariants import Monitor
 
-__all__ = ["GOAL_EVENT_DISTANCE", "World", "initial_positions"]
-
-#: A goal change is recorded as an event when the goal moved this far since the last one
-#: (region units); recording every sensing tick would drown the events table.
-GOAL_EVENT_DISTANCE = 0.02
+__all__ = ["World", "initial_positions"]
 
 
 def _halfplanes(region: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -119,14 +113,9 @@ class World:
         self.stalled = np.zeros(n, dtype=bool)  # planner found a trap (p~* != p*)
         self.path_length = np.zeros(n)
         self.plans = Plans(n, rest=scenario.navigation.goal_tolerance)
-        self._plan_key: list[tuple | None] = [None] * n
-        self._flow_args: list[tuple | None] = [None] * n  # inputs of each vehicle's plan
-        self.plans.extend = self._complete_plan
-        self._last_path: list[FlowPath | None] = [None] * n
         # Motion is stepped on demand (desim.motion), whenever the world is looked at.
         self.motion = FleetMotion(scenario, pos, heading, self.plans, self.normals, self.offsets)
         self._tess: tuple[int, Tessellation] | None = None
-        self._last_goal_event = np.full((n, 2), np.nan)
         rec = scenario.recording
         self.rec = Recorder(
             run_id=run_id, record_timeseries=rec.timeseries, record_detector=rec.detector
@@ -157,16 +146,9 @@ class World:
                 alive=lambda v: bool(self.alive[v]),
                 run_id=run_id,
             )
-        # Small fleets sense on Python floats (desim.sensing: numpy's per-call overhead
-        # was most of a tick); the region was validated by the scenario model.
-        self._small = (
-            SmallSensing(self.region, self.density, scenario.fleet.radius, self.obst_c,
-                         self.obst_r + scenario.fleet.radius, scenario.navigation.d)
-            if n <= SMALL_FLEET else None
-        )  # fmt: skip
-        self._edges = region_edges(self.region)
-        self._exact = scenario.sensing.knowledge == "oracle" and scenario.sensing.noise_sigma == 0
-        self.horizon = plan_horizon(scenario)
+        # The sensing tick's backend, chosen once (desim.planning: floats for small fleets)
+        self.planner: Planner = make_planner(self)
+        self.plans.extend = self.planner.complete_plan
 
     def attach_radio(self, drivers: list[ProtocolDriver], monitor: Monitor | None) -> None:
         """The radio's per-vehicle protocol drivers and the run's invariant monitor.
@@ -214,7 +196,7 @@ class World:
         (:class:`desim.knowledge.Knowledge`)."""
         return self.knowledge.measure(i, self.pos, self.alive, self.env.now)
 
-    def _measure_lists(self, i: int) -> tuple[list, list, bool]:
+    def measure_lists(self, i: int) -> tuple[list, list, bool]:
         """:meth:`measure` as Python lists (small fleets), and whether P is the truth."""
         return self.knowledge.measure_lists(i, self.pos, self.alive, self.env.now)
 
@@ -226,159 +208,15 @@ class World:
             self._tess = (self.version, tessellate(self.pos, self.region, self.density, active))
         return self._tess[1]
 
-    def centroid_of(self, i: int, P: np.ndarray, known: np.ndarray) -> np.ndarray:
-        """Centroid of V_i as vehicle i computes it from its knowledge (seed II.C)."""
-        c = None
-        if P is self.pos and np.array_equal(known, self.alive | (np.arange(self.n) == i)):
-            if self.alive[i]:
-                c = self.tessellation().centroid[i]
-        if c is None:
-            cell = voronoi_cell(P, i, self.region, np.flatnonzero(known))
-            mass, first, _ = self.density.moments(cell)
-            c = np.asarray(first, float) / mass if mass > 0 else P[i]
-        if not np.all(np.isfinite(c)):
-            # An empty cell (another vehicle on the very same point, e.g. two helpers sent
-            # to one p*): stay put rather than steer to nowhere.
-            c = P[i]
-        return np.array(c, dtype=float)
-
-    def obstacles_for(
-        self, i: int, P: np.ndarray, known: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Obstacle discs for vehicle i's planner: other known vehicles and static discs.
-
-        Radii are *effective* radii (sum of body radii; disc radius plus body radius) so
-        the planner works on the vehicle's centre.
-        """
-        r = self.sc.fleet.radius
-        others = known.copy()
-        others[i] = False
-        centres = np.concatenate([P[others], self.obst_c])
-        radii = np.concatenate([np.full(int(others.sum()), 2 * r), self.obst_r + r])
-        return centres, radii
-
     # ------------------------------------------------------------------ sensing
     def sense(self, i: int, full: bool = True) -> FlowPath:
-        """Sensing tick of vehicle i: measure, compute goal p*_i, replan (seed II.C-D).
+        """Sensing tick of vehicle i: measure, goal, replan (:mod:`desim.planning`)."""
+        return self.planner.sense(i, full)
 
-        ``full=False`` (a tick without a detector sample) plans only up to
-        :attr:`horizon`: the vehicle replans next tick before it can get that far, so it
-        moves exactly as on the full plan, and S_i is not needed.
-
-        With exact knowledge (oracle, no noise) and a world unchanged since i's last tick
-        (no vehicle moved, same waypoint, same live set) the result is the same as last
-        time, so the previous plan is reused: a settled fleet costs almost nothing.
-        """
-        self.sync()  # the key below holds the fleet's version
-        hz = math.inf if full else self.horizon
-        if not self._exact:
-            return self._sense(i, hz)
-        wp = self.waypoint[i]
-        key = (self.version, self.alive.tobytes(), None if wp is None else wp.tobytes())
-        last = self._last_path[i]
-        if self._plan_key[i] == key and last is not None and not (full and last.partial):
-            return last
-        path = self._sense(i, hz)
-        self._plan_key[i] = key
-        self._last_path[i] = path
-        return path
-
-    def _sense(self, i: int, horizon: float = math.inf) -> FlowPath:
-        if self._small is not None:
-            return self._sense_small(i, horizon)
-        P, known = self.measure(i)
-        centroid = self.centroid_of(i, P, known)
-        r = self.sc.fleet.radius
-        goal = (
-            project_goal(centroid, self.obst_c, self.obst_r + r) if len(self.obst_r) else centroid
-        )
-        self.goal[i] = goal
-        wp = self.waypoint[i]
-        target = goal if wp is None else wp
-        self.target[i] = target
-        centres, radii = self.obstacles_for(i, P, known)
-        c, rho = np.asarray(centres, float).reshape(-1, 2), np.asarray(radii, float)
-        self._flow_args[i] = (*P[i].tolist(), *target.tolist(), c, rho, None)
-        sx, sy, tx, ty = P[i].tolist() + target.tolist()
-        path = flow_core(sx, sy, tx, ty, c, rho, self.sc.navigation, self._edges,
-                         horizon=horizon)  # fmt: skip
-        self._adopt(i, path, wp is not None, *goal.tolist())
-        return path
-
-    def _complete_plan(self, i: int) -> np.ndarray:
-        """The full plan of which vehicle i's cut plan is the start (``Plans.extend``).
-
-        Needed only when the vehicle outruns the horizon (dead at its ticks, alive in
-        between; very noisy measurements): the same flow from the same inputs, so the
-        cut points are its first ones and the vehicle goes on exactly as on a full plan.
-        """
-        args = self._flow_args[i]
-        assert args is not None  # set by the tick whose plan is being extended
-        sx, sy, tx, ty, c, rho, tuples = args
-        full = flow_core(sx, sy, tx, ty, c, rho, self.sc.navigation, self._edges, tuples)
-        last = self._last_path[i]
-        if last is not None and last.partial and last.points[0].tolist() == [sx, sy]:
-            self._last_path[i] = full  # the exact-mode plan cache must not keep the cut
-        self.stalled[i] = full.stalled
-        self.path_length[i] = full.length
-        return full.points
-
-    def _adopt(self, i: int, path: FlowPath, to_waypoint: bool, gx: float, gy: float) -> None:
-        """Make ``path`` vehicle i's plan and note what it tells (both sensing paths)."""
-        if not path.partial:  # stalled and S_i are known from full plans only
-            self.stalled[i] = path.stalled
-            self.path_length[i] = path.length
-        self.plans.set(i, path.points, partial=path.partial)
-        if to_waypoint and not self.waypoint_reported[i]:
-            # The seed's proposed MovingToWaypoint exit: "near its goal" = within the
-            # detector's distance threshold (path length, as the detector measures it; a
-            # cut plan is longer than the horizon, itself longer than that threshold).
-            if path.length <= max(self.sc.detector.threshold, self.sc.navigation.goal_tolerance):
-                self.waypoint_reported[i] = True
-                self._notify(i, "waypoint_reached")
-        lx, ly = self._last_goal_event[i].tolist()
-        if (
-            not (math.isfinite(lx) and math.isfinite(ly))
-            or math.hypot(gx - lx, gy - ly) > GOAL_EVENT_DISTANCE
-        ):
-            self._last_goal_event[i] = (gx, gy)
-            self.rec.event(self.env.now, i, "goal_changed", detail=f"{gx:.4f},{gy:.4f}")
-
-    def _sense_small(self, i: int, horizon: float = math.inf) -> FlowPath:
-        """:meth:`_sense` on Python floats (same steps, same order, same streams)."""
-        P, known, truth = self._measure_lists(i)
-        if truth and self.alive[i]:
-            cx, cy = self.tessellation().centroid[i].tolist()  # shared by the fleet
-            if not (math.isfinite(cx) and math.isfinite(cy)):
-                cx, cy = P[i]
-        else:
-            assert self._small is not None  # this path runs for small fleets only
-            cx, cy = self._small.centroid(P, i, known)
-        if len(self.obst_r):
-            cx, cy = project_goal(
-                (cx, cy), self.obst_c, self.obst_r + self.sc.fleet.radius
-            ).tolist()
-        self.goal[i] = (cx, cy)
-        wp = self.waypoint[i]
-        if wp is None:
-            tx, ty = cx, cy
-        else:
-            tx, ty = wp.tolist()
-        self.target[i] = (tx, ty)
-        assert self._small is not None
-        cs, rs_list, tuple_list = self._small.obstacles(P, i, known)
-        c: np.ndarray | None = None
-        rs: list[float] | np.ndarray = rs_list
-        tuples: list | None = tuple_list
-        if len(rs_list) > NAV_SMALL:  # the planner's numpy pre-filter takes arrays
-            c, tuples = np.array(cs, dtype=float).reshape(-1, 2), None
-            rs = np.array(rs_list, dtype=float)
-        self._flow_args[i] = (P[i][0], P[i][1], tx, ty, c, rs, tuples)
-        path = flow_core(
-            P[i][0], P[i][1], tx, ty, c, rs, self.sc.navigation, self._edges, tuples, horizon
-        )
-        self._adopt(i, path, wp is not None, cx, cy)
-        return path
+    def use_planner(self, planner: Planner) -> None:
+        """Plan with ``planner`` from now on (the backend is chosen once, at creation)."""
+        self.planner = planner
+        self.plans.extend = planner.complete_plan
 
     def detector_sample(self, i: int, path: FlowPath, P_i: np.ndarray) -> DetectorSample:
         """One sign-test sample (seed V.B) from the latest plan of vehicle i."""
@@ -397,10 +235,11 @@ class World:
                 s.changed,
                 detail=f"p={s.p_value:.4g},distance={distance:.4f},stalled={bool(path.stalled)}",
             )
-            self._notify(i, s.changed)
+            self.notify(i, s.changed)
         return s
 
-    def _notify(self, i: int, kind: str) -> None:
+    def notify(self, i: int, kind: str) -> None:
+        """Tell the listeners of a local event of vehicle i (``World.listeners``)."""
         for fn in self.listeners:
             fn(i, kind)
 

@@ -122,7 +122,7 @@ def test_plans_cut_at_the_horizon_move_the_fleet_exactly_as_full_plans(name, ove
     sc = load(name, overrides)
     cut = build_world(sc, run_seed_sequence(2))
     full = build_world(sc, run_seed_sequence(2))
-    full.horizon = math.inf
+    full.planner.horizon = math.inf
     cut.env.run(until=sc.timing.duration)
     full.env.run(until=sc.timing.duration)
     assert np.array_equal(cut.pos, full.pos)
@@ -155,8 +155,8 @@ def test_a_vehicle_that_outruns_its_cut_plan_gets_the_full_one() -> None:
     for seed in range(2, 10):
         probe = build_world(load("random", base), run_seed_sequence(seed))
         probe.env.run(until=0.15)
-        cut_now = [i for i in range(8) if probe._last_path[i] is not None
-                   and probe._last_path[i].partial]  # fmt: skip
+        cut_now = [i for i in range(8) if probe.planner._last_path[i] is not None
+                   and probe.planner._last_path[i].partial]  # fmt: skip
         if not cut_now:
             continue
         v = cut_now[0]
@@ -165,7 +165,7 @@ def test_a_vehicle_that_outruns_its_cut_plan_gets_the_full_one() -> None:
         sc = load("random", [*base, f"faults=[{flaps}]"])
         cut = build_world(sc, run_seed_sequence(seed))
         full = build_world(sc, run_seed_sequence(seed))
-        full.horizon = math.inf
+        full.planner.horizon = math.inf
         cut.env.run(until=sc.timing.duration)
         full.env.run(until=sc.timing.duration)
         assert np.array_equal(cut.pos, full.pos), (seed, v)

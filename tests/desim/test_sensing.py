@@ -8,6 +8,7 @@ import pytest
 from desim.density import GaussianMixture, Uniform
 from desim.engine import build_world
 from desim.geometry import voronoi_cell
+from desim.planning import ArrayPlanner, FloatPlanner
 from desim.rng import run_seed_sequence
 from desim.sensing import SmallSensing
 from scenarios import load
@@ -93,8 +94,8 @@ def test_small_fleet_path_matches_the_array_path_in_a_run(name, overrides) -> No
     sc = load(name, overrides)
     fast = build_world(sc, run_seed_sequence(11), help_enabled=False)
     slow = build_world(sc, run_seed_sequence(11), help_enabled=False)
-    assert fast._small is not None
-    slow._small = None
+    assert isinstance(fast.planner, FloatPlanner)
+    slow.use_planner(ArrayPlanner(slow))
     for t in np.arange(0.5, sc.timing.duration, 0.5):
         fast.env.run(until=t)
         slow.env.run(until=t)
