@@ -470,6 +470,9 @@ def bfs(T_perms, T_step_k2, T_send_start, T_send_len, T_send_data, T_step_flags,
             room = tot < fleet_cap
         nsucc = 0
         last = -1
+        # Each successor is canonicalised and stored by the same few lines, written out
+        # at every site: as njit helpers (even inline="always") the search measured 22 %
+        # slower (two requesters, two helpers: 5.3 -> 6.5 s of CPU).
         # phase 1: in-flight items (lose, duplicate, deliver)
         for pos in range(nl):
             it = net[pos]
