@@ -56,6 +56,7 @@ from desim.latency import LatencyConfig, latency_sampler
 
 __all__ = [
     "FATES",
+    "FINAL_FATES",
     "Channel",
     "ChannelStatistics",
     "Envelope",
@@ -78,6 +79,9 @@ FATES: tuple[str, ...] = (
     "undeliverable",
     "in_flight",
 )
+#: The fates a record ends with (``in_flight`` is not one), in the order of the runs
+#: table's ``messages_<fate>`` columns.
+FINAL_FATES: tuple[str, ...] = tuple(sorted(f for f in FATES if f != "in_flight"))
 
 _CONFIG = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 _Vehicle = Field(ge=0)

@@ -24,6 +24,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 import pandas as pd
 
+from desim.network import FINAL_FATES
+
 if TYPE_CHECKING:
     from desim.world import World
 
@@ -212,14 +214,7 @@ def run_outcomes(
         threshold=cfg.threshold,
     )
     fates = Counter(_col(messages, "fate")) if len(messages) else Counter()
-    for fate in (
-        "delivered",
-        "dropped_loss",
-        "dropped_partition",
-        "dropped_range",
-        "duplicated",
-        "undeliverable",
-    ):
+    for fate in FINAL_FATES:
         out[f"messages_{fate}"] = int(fates.get(fate, 0))
     out["messages_in_flight"] = int(fates.get("in_flight", 0))
     # Records count duplicate copies too; "sent" counts what the vehicles sent.

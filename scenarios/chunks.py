@@ -20,6 +20,7 @@ from typing import Any
 import pandas as pd
 import pyarrow as pa
 
+from desim.network import FINAL_FATES
 from scenarios.dataset import TABLES, encode_table
 from scenarios.sweep import PlannedRun, build_scenario
 
@@ -55,18 +56,7 @@ RUN_COLUMNS: dict[str, pa.DataType] = {
     "detections": pa.int64(),
     "false_alarms": pa.int64(),
     "missed_detections": pa.int64(),
-    **{
-        f"messages_{fate}": pa.int64()
-        for fate in (
-            "delivered",
-            "dropped_loss",
-            "dropped_partition",
-            "dropped_range",
-            "duplicated",
-            "undeliverable",
-            "sent",
-        )
-    },
+    **{f"messages_{fate}": pa.int64() for fate in (*FINAL_FATES, "sent")},
     "event_digest": _STR,
     "n_events": pa.int64(),
     "wall_s": pa.float64(),
