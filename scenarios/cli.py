@@ -23,6 +23,11 @@ class BadInput(Exception):
     """Raised by a command for bad input; printed as one line, exit status 2."""
 
 
+#: protocol.fsm.VARIANTS by name, spelt out: importing protocol would slow every command
+#: down (tests/scenarios/test_cli_variants.py keeps the two equal).
+VARIANT_NAMES = ("paper", "hardened", "robust")
+
+
 def _scenario(args: argparse.Namespace):
     from scenarios.loader import ScenarioError, load
 
@@ -359,7 +364,7 @@ def _parser() -> argparse.ArgumentParser:
     d = sub.add_parser("protocol-diagram", help="print the help FSM drawn from its table")
     d.add_argument(
         "--variant",
-        choices=["paper", "hardened", "robust"],
+        choices=VARIANT_NAMES,
         default="paper",
         help="protocol variant whose table is drawn (default paper)",
     )
@@ -381,7 +386,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     c.add_argument(
         "--variant",
-        choices=["paper", "hardened", "robust"],
+        choices=VARIANT_NAMES,
         default="paper",
         help="protocol variant (default paper)",
     )
