@@ -30,7 +30,7 @@ from analysis.plots import controller_state, draw_region
 from desim.geometry import voronoi_cells
 
 if TYPE_CHECKING:
-    from desim.config import Scenario
+    from desim.scenario import Scenario
 
 __all__ = ["animate_run", "frame_times"]
 

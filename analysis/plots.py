@@ -22,7 +22,7 @@ import pandas as pd
 from desim.geometry import voronoi_cells
 
 if TYPE_CHECKING:
-    from desim.config import Scenario
+    from desim.scenario import Scenario
 
 __all__ = ["controller_state", "draw_region", "plot_run"]
 

@@ -80,7 +80,7 @@ def fault_process(env: simpy.Environment, world: World) -> Proc:
 
 
 def waypoint_fault_process(env: simpy.Environment, world: World, k: int) -> Proc:
-    """Fault ``k`` with ``trigger = "waypoint"`` (:class:`desim.config.FaultConfig`).
+    """Fault ``k`` with ``trigger = "waypoint"`` (:class:`desim.scenario.FaultConfig`).
 
     Armed at ``start``; begins then if the vehicle already heads for a protocol
     waypoint, else at its next :meth:`~desim.world.World.set_waypoint` (the SimPy event

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from desim.config import Scenario
+from desim.scenario import Scenario
 from desim.rng import Streams
 from desim.vehicles import clamp_list, clamp_to_region
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from desim.config import Scenario
+from desim.scenario import Scenario
 from desim.vehicles import Plans, advance_single_integrator, clamp_to_region, step_unicycle
 
 __all__ = ["FleetMotion", "plan_horizon"]

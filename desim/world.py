@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import simpy
 
-from desim.config import Scenario
+from desim.scenario import Scenario
 from desim.detector import DetectorSample, SignTestDetector
 from desim.geometry import Tessellation, tessellate
 from desim.knowledge import Knowledge

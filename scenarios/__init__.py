@@ -1,6 +1,6 @@
 """scenarios: typed scenario specs (TOML in, validated), built-ins, datasets and the CLI.
 
-Public API: :func:`load` a built-in name or TOML path into a :class:`desim.config.Scenario`.
+Public API: :func:`load` a built-in name or TOML path into a :class:`desim.scenario.Scenario`.
 """
 
 from scenarios.loader import ScenarioError, builtin_names, load

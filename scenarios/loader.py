@@ -1,6 +1,6 @@
 """Scenario loading: built-in names or TOML files, ``--set`` overrides, one-line errors.
 
-A scenario is a TOML document validated into :class:`desim.config.Scenario`.  Any
+A scenario is a TOML document validated into :class:`desim.scenario.Scenario`.  Any
 problem (unknown key, wrong type, negative period, a vehicle outside the region or
 inside an obstacle, a malformed override) raises :class:`ScenarioError`, whose message
 is one line naming the source, the field and the offending value; the CLI prints it and
@@ -14,7 +14,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from desim.config import Scenario
+from desim.scenario import Scenario
 from scenarios import toml
 from scenarios.toml import parse_value
 

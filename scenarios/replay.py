@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 
-from desim.config import Scenario
+from desim.scenario import Scenario
 from desim.engine import RunResult, simulate
 from desim.recording import EVENT_COLUMNS, event_lines
 from desim.rng import run_seed_sequence

@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from desim.config import Scenario
+from desim.scenario import Scenario
 from desim.engine import simulate
 from protocol.invariants import MONITORED
 from scenarios.loader import load_dict
@@ -493,7 +493,7 @@ Protocol events up to the first violation:
 import numpy as np
 
 from desim import simulate
-from desim.config import Scenario
+from desim.scenario import Scenario
 
 SCENARIO = {scenario}
 

@@ -49,7 +49,7 @@ from pydantic import (
     model_validator,
 )
 
-from desim.config import Scenario
+from desim.scenario import Scenario
 from desim.rng import STREAM_IDS
 from scenarios import toml
 from scenarios.loader import ScenarioError, apply_overrides, load_dict, read_source
@@ -221,7 +221,7 @@ class SwarmSpec(_Frozen):
       flapping one, so a late start cannot run into the earlier windows) has
       ``trigger = "waypoint"``: it is armed at its start and begins when the vehicle
       next heads for a protocol waypoint, a helper failing while it moves
-      (:class:`desim.config.FaultConfig`).
+      (:class:`desim.scenario.FaultConfig`).
     """
 
     features: list[SwarmFeature] = Field(default_factory=lambda: list(SWARM_FEATURES))

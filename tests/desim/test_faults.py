@@ -1,5 +1,5 @@
 """The fault schedule as data (seed VI.A, docs/reading.md 3.6): time- and waypoint-triggered
-faults (:class:`desim.config.FaultConfig`), and the world's waypoint operations."""
+faults (:class:`desim.scenario.FaultConfig`), and the world's waypoint operations."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pandas as pd
 import pytest
 
 from desim import simulate
-from desim.config import FaultConfig
+from desim.scenario import FaultConfig
 from desim.world import World
 from scenarios import ScenarioError, load
 

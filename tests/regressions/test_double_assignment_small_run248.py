@@ -37,7 +37,7 @@ Protocol events up to the first violation:
 import numpy as np
 
 from desim import simulate
-from desim.config import Scenario
+from desim.scenario import Scenario
 
 SCENARIO = {
     "name": "shrunk-small-run248",
