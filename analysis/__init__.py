@@ -18,6 +18,7 @@ Public API
     single-run GIF and PNG figures.
 """
 
+from analysis.best_costs import dataset_best_costs, run_best_costs
 from analysis.load import Dataset, load, param_columns
 from analysis.metrics import (
     cost_metrics,
@@ -27,12 +28,7 @@ from analysis.metrics import (
     run_costs,
     violation_metrics,
 )
-from analysis.optimum import (
-    BestConfiguration,
-    best_configuration,
-    dataset_best_costs,
-    run_best_costs,
-)
+from analysis.optimum import BestConfiguration, best_configuration
 
 __all__ = [
     "BestConfiguration",

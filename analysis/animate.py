@@ -14,6 +14,7 @@ vehicles stay apart), dashed when the message was not delivered.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -46,6 +47,7 @@ _TRAIL = 6  # samples of trail behind each vehicle
 
 
 def _bend(kind: str) -> float:
+    """The arc of a message's arrow, one per kind."""
     kinds = list(_KIND_COLOURS)
     return 0.12 + 0.08 * (kinds.index(kind) if kind in kinds else len(kinds))
 
@@ -102,21 +104,73 @@ def animate_run(
         raise ValueError("tables['timeseries'] is empty: record the run with timeseries on")
     if isinstance(fps, bool) or not isinstance(fps, int) or fps < 1:
         raise ValueError(f"fps must be an integer >= 1, got {fps!r}")
-    msgs = tables.get("messages")
+    msgs = _shown_messages(tables.get("messages"), show_beacons)
+    times = frame_times(ts["t"].to_numpy(), max_frames)
+    frames = _frames(scenario, ts, msgs, tables.get("events"), times)
+    fig, ax = _figure(scenario, show_beacons)
+    path = Path(gif_path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    writer = PillowWriter(fps=fps)
+    dynamic: list = []
+    with writer.saving(fig, str(path), dpi=80):
+        for k in range(len(times)):
+            for artist in dynamic:
+                artist.remove()
+            dynamic = _draw_frame(ax, frames, k)
+            writer.grab_frame()
+    plt.close(fig)
+    return path
+
+
+def _shown_messages(msgs: pd.DataFrame | None, show_beacons: bool) -> pd.DataFrame:
+    """The `messages` rows to draw: all of them, or all but the beacons."""
     msgs = msgs if msgs is not None else pd.DataFrame(columns=["kind", "t_send", "t_deliver"])
     if len(msgs) and not show_beacons:
         msgs = msgs[msgs["kind"].astype(str) != "Beacon"]
-    times = frame_times(ts["t"].to_numpy(), max_frames)
+    return msgs
+
+
+@dataclass(frozen=True, eq=False)
+class _Frames:
+    """What the frames draw: the samples by time, the messages shown, faults in force."""
+
+    name: str  # the scenario's, in every title
+    region: np.ndarray
+    times: np.ndarray  # the frame times
+    ts: pd.DataFrame  # the timeseries sorted by (t, vehicle)
+    by_t: dict[float, pd.DataFrame]
+    all_t: np.ndarray  # every sample time (the trails)
+    n: int
+    msgs: pd.DataFrame
+    faulty: np.ndarray  # (n, frames) an injected fault in force
+
+
+def _frames(
+    scenario: Scenario,
+    ts: pd.DataFrame,
+    msgs: pd.DataFrame,
+    events: pd.DataFrame | None,
+    times: np.ndarray,
+) -> _Frames:
+    """Index the run's samples by time and find, from the events, the faults in force."""
     ts = ts.sort_values(["t", "vehicle"])
     by_t = {float(t): g for t, g in ts.groupby("t")}
-    all_t = np.array(sorted(by_t))
-    region = scenario.region.array()
     n = int(ts["vehicle"].max()) + 1
-    colours = plt.get_cmap("tab10")
+    faulty = np.zeros((n, len(times)), dtype=bool)
+    if events is not None and len(events):
+        for v in range(n):
+            faulty[v] = controller_state(events, v, times) == 0.0
+    return _Frames(
+        name=scenario.name, region=scenario.region.array(), times=times, ts=ts, by_t=by_t,
+        all_t=np.array(sorted(by_t)), n=n, msgs=msgs, faulty=faulty,
+    )  # fmt: skip
 
-    # Static layers (region, obstacles, legend) are drawn once and each frame only swaps
-    # its own artists; fixed margins instead of a layout engine: re-running constrained
-    # layout every frame tripled the drawing time (measured).
+
+def _figure(scenario: Scenario, show_beacons: bool) -> tuple[plt.Figure, plt.Axes]:
+    """The figure with its static layers: region, density, obstacles, axis labels, legend."""
+    # Static layers are drawn once and each frame only swaps its own artists; fixed
+    # margins instead of a layout engine: re-running constrained layout every frame
+    # tripled the drawing time (measured).
     fig, ax = plt.subplots(figsize=(6.4, 6.4))
     fig.subplots_adjust(left=0.11, right=0.97, bottom=0.09, top=0.93)
     draw_region(ax, scenario)
@@ -133,69 +187,79 @@ def animate_run(
                 Line2D([], [], marker="o", color="w", mfc="none", mec="tab:red", ms=11, mew=2,
                        label="fault injected")]  # fmt: skip
     ax.legend(handles=handles, loc="upper right", fontsize=7, framealpha=0.8)
-    dynamic: list = []
-    events = tables.get("events")
-    faulty = np.zeros((n, len(times)), dtype=bool)  # an injected fault in force
-    if events is not None and len(events):
-        for v in range(n):
-            faulty[v] = controller_state(events, v, times) == 0.0
+    return fig, ax
 
-    def draw(k: int) -> None:
-        for artist in dynamic:
-            artist.remove()
-        dynamic.clear()
-        t = float(times[k])
-        now = by_t[t]
-        pos = now[["x", "y"]].to_numpy(float)
-        states = now["state"].astype(str).to_numpy()
-        alive = states != "dead"
-        cells = voronoi_cells(pos, region, np.flatnonzero(alive))
-        for cell in cells:
-            if len(cell):
-                c = np.vstack([cell, cell[:1]])
-                dynamic.extend(ax.plot(c[:, 0], c[:, 1], color="tab:blue", lw=0.7, alpha=0.6))
-        past = all_t[(all_t <= t)][-_TRAIL:]
-        trail = ts[ts["t"].isin(past)]
-        goals = now[["goal_x", "goal_y"]].to_numpy(float)
-        for v in range(n):
-            col = colours(v % 10)
-            tr = trail[trail["vehicle"] == v]
-            dynamic.extend(ax.plot(tr["x"], tr["y"], color=col, lw=1.2, alpha=0.6))
-            x, y = pos[v]
-            if faulty[v, k]:
-                dynamic.extend(ax.plot(x, y, "o", mfc="none", mec="tab:red", ms=15, mew=2))
-            if alive[v]:
-                dynamic.extend(ax.plot(x, y, "o", color=col, ms=9, mec="k"))
-                dynamic.extend(ax.plot(*goals[v], "*", color=col, ms=11, mec="k"))
-            else:
-                dynamic.extend(ax.plot(x, y, "x", color="0.3", ms=10, mew=2))
-            dynamic.append(ax.annotate(
-                f"{v}: {states[v]}", (x, y), xytext=(6, 6), textcoords="offset points",
-                fontsize=7, bbox={"fc": "white", "alpha": 0.7, "lw": 0},
-            ))  # fmt: skip
-        t0 = float(times[k - 1]) if k else -np.inf
-        for m in _in_window(msgs, t0, t).itertuples(index=False):
-            s, d = int(m.src), int(m.dst)
-            if not (0 <= s < n and 0 <= d < n):
-                continue
-            delivered = not pd.isna(m.t_deliver)
-            dynamic.append(ax.annotate(
-                "", xy=pos[d], xytext=pos[s],
-                arrowprops={"arrowstyle": "->", "color": _KIND_COLOURS.get(str(m.kind), "k"),
-                            "lw": 1.4, "ls": "-" if delivered else "--", "alpha": 0.85,
-                            # bent by kind so a Request and its Response/Decline between
-                            # the same two vehicles stay apart
-                            "connectionstyle": f"arc3,rad={_bend(str(m.kind))}"},
-            ))  # fmt: skip
-        cost = float(now["cost"].iloc[0]) if "cost" in now else float("nan")
-        ax.set_title(f"{scenario.name}   t = {t:6.2f} s   J = {cost:.5f}")
 
-    path = Path(gif_path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    writer = PillowWriter(fps=fps)
-    with writer.saving(fig, str(path), dpi=80):
-        for k in range(len(times)):
-            draw(k)
-            writer.grab_frame()
-    plt.close(fig)
-    return path
+def _draw_frame(ax: plt.Axes, fr: _Frames, k: int) -> list:
+    """Draw frame ``k`` (cells, vehicles, messages, title); return the artists to remove."""
+    t = float(fr.times[k])
+    now = fr.by_t[t]
+    pos = now[["x", "y"]].to_numpy(float)
+    states = now["state"].astype(str).to_numpy()
+    alive = states != "dead"
+    artists = _draw_cells(ax, pos, alive, fr.region)
+    artists += _draw_vehicles(ax, fr, k, now, pos, states)
+    t0 = float(fr.times[k - 1]) if k else -np.inf
+    artists += _draw_messages(ax, _in_window(fr.msgs, t0, t), pos, fr.n)
+    cost = float(now["cost"].iloc[0]) if "cost" in now else float("nan")
+    ax.set_title(f"{fr.name}   t = {t:6.2f} s   J = {cost:.5f}")
+    return artists
+
+
+def _draw_cells(ax: plt.Axes, pos: np.ndarray, alive: np.ndarray, region: np.ndarray) -> list:
+    """The bounded Voronoi cells of the live vehicles (eq. 1)."""
+    artists: list = []
+    for cell in voronoi_cells(pos, region, np.flatnonzero(alive)):
+        if len(cell):
+            c = np.vstack([cell, cell[:1]])
+            artists.extend(ax.plot(c[:, 0], c[:, 1], color="tab:blue", lw=0.7, alpha=0.6))
+    return artists
+
+
+def _draw_vehicles(
+    ax: plt.Axes, fr: _Frames, k: int, now: pd.DataFrame, pos: np.ndarray, states: np.ndarray
+) -> list:
+    """Each vehicle with its trail, goal, fault ring (or a cross if dead) and FSM state."""
+    t = float(fr.times[k])
+    alive = states != "dead"
+    past = fr.all_t[(fr.all_t <= t)][-_TRAIL:]
+    trail = fr.ts[fr.ts["t"].isin(past)]
+    goals = now[["goal_x", "goal_y"]].to_numpy(float)
+    colours = plt.get_cmap("tab10")
+    artists: list = []
+    for v in range(fr.n):
+        col = colours(v % 10)
+        tr = trail[trail["vehicle"] == v]
+        artists.extend(ax.plot(tr["x"], tr["y"], color=col, lw=1.2, alpha=0.6))
+        x, y = pos[v]
+        if fr.faulty[v, k]:
+            artists.extend(ax.plot(x, y, "o", mfc="none", mec="tab:red", ms=15, mew=2))
+        if alive[v]:
+            artists.extend(ax.plot(x, y, "o", color=col, ms=9, mec="k"))
+            artists.extend(ax.plot(*goals[v], "*", color=col, ms=11, mec="k"))
+        else:
+            artists.extend(ax.plot(x, y, "x", color="0.3", ms=10, mew=2))
+        artists.append(ax.annotate(
+            f"{v}: {states[v]}", (x, y), xytext=(6, 6), textcoords="offset points",
+            fontsize=7, bbox={"fc": "white", "alpha": 0.7, "lw": 0},
+        ))  # fmt: skip
+    return artists
+
+
+def _draw_messages(ax: plt.Axes, msgs: pd.DataFrame, pos: np.ndarray, n: int) -> list:
+    """One arrow per message, sender to receiver, coloured and bent by kind."""
+    artists: list = []
+    for m in msgs.itertuples(index=False):
+        s, d = int(m.src), int(m.dst)
+        if not (0 <= s < n and 0 <= d < n):
+            continue
+        delivered = not pd.isna(m.t_deliver)
+        artists.append(ax.annotate(
+            "", xy=pos[d], xytext=pos[s],
+            arrowprops={"arrowstyle": "->", "color": _KIND_COLOURS.get(str(m.kind), "k"),
+                        "lw": 1.4, "ls": "-" if delivered else "--", "alpha": 0.85,
+                        # bent by kind so a Request and its Response/Decline between
+                        # the same two vehicles stay apart
+                        "connectionstyle": f"arc3,rad={_bend(str(m.kind))}"},
+        ))  # fmt: skip
+    return artists

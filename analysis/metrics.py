@@ -7,7 +7,8 @@ Every function takes the `runs` table (docs/reading.md 5) and ``by``, a list of 
 
 * :func:`detection_metrics`: sign-test detection latency (seed Section V) median and
   90th percentile with percentile-bootstrap confidence intervals, never-detected and
-  missed faults, false alarms per vehicle-hour with an exact Poisson interval.
+  missed faults, false alarms per vehicle-hour with an exact Poisson interval (the
+  intervals are :mod:`analysis.intervals`).
 * :func:`run_costs` / :func:`cost_metrics`: final cost J (eq. 2) against the no-help
   baseline of the same seed (``final / no_help - 1``) and against the best configuration
   reachable with the failed vehicles fixed (:mod:`analysis.optimum`; ``regret = final /
@@ -27,14 +28,13 @@ from collections.abc import Callable, Sequence
 
 import numpy as np
 import pandas as pd
-from scipy import stats
 
+from analysis.intervals import binomial_ci, bootstrap_ci, poisson_ci
 from desim.network import FATES
 
 __all__ = [
     "FATES",
     "PROTOCOL_COLUMNS",
-    "bootstrap_ci",
     "cost_metrics",
     "detection_metrics",
     "flatten_latencies",
@@ -53,50 +53,6 @@ PROTOCOL_COLUMNS = (
     "time_to_resolution_mean",
     "messages_per_episode",
 )
-_BOOT_CHUNK = 2_000_000  # resampled values held in memory at once
-
-
-def bootstrap_ci(
-    values: np.ndarray,
-    statistic: Callable[[np.ndarray], np.ndarray],
-    rng: np.random.Generator,
-    *,
-    confidence: float = 0.95,
-    n_resamples: int = 2000,
-) -> tuple[float, float, float]:
-    """Point estimate and percentile-bootstrap interval of ``statistic``.
-
-    Parameters
-    ----------
-    values : (n,) finite sample.
-    statistic : maps an (B, n) array to (B,) (vectorized along axis 1).
-    rng : the resampling source.
-
-    Returns
-    -------
-    (estimate, low, high); NaNs for an empty sample, the estimate thrice for n = 1.
-    """
-    if not isinstance(rng, np.random.Generator):
-        raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
-    if not 0 < confidence < 1:
-        raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
-    if isinstance(n_resamples, bool) or not isinstance(n_resamples, int) or n_resamples < 1:
-        raise ValueError(f"n_resamples must be an integer >= 1, got {n_resamples!r}")
-    x = np.asarray(values, dtype=float).ravel()
-    if len(x) == 0:
-        return math.nan, math.nan, math.nan
-    est = float(statistic(x[None, :])[0])
-    if len(x) == 1:
-        return est, est, est
-    per = max(1, _BOOT_CHUNK // len(x))
-    out = []
-    for start in range(0, n_resamples, per):
-        b = min(per, n_resamples - start)
-        out.append(statistic(x[rng.integers(0, len(x), size=(b, len(x)))]))
-    boot = np.concatenate(out)
-    a = (1 - confidence) / 2
-    lo, hi = np.quantile(boot, [a, 1 - a])
-    return est, float(lo), float(hi)
 
 
 def _check_by(runs: pd.DataFrame, by: Sequence[str] | str | None) -> list[str]:
@@ -147,26 +103,6 @@ def _quantile(q: float) -> Callable[[np.ndarray], np.ndarray]:
     return lambda a: np.quantile(a, q, axis=1)
 
 
-def _poisson_ci(count: float, exposure: float, confidence: float) -> tuple[float, float]:
-    """Exact (Garwood) interval of a Poisson rate ``count / exposure``."""
-    if not exposure > 0:
-        return math.nan, math.nan
-    a = (1 - confidence) / 2
-    lo = stats.chi2.ppf(a, 2 * count) / 2 if count > 0 else 0.0
-    hi = stats.chi2.ppf(1 - a, 2 * count + 2) / 2
-    return float(lo / exposure), float(hi / exposure)
-
-
-def _binomial_ci(k: int, n: int, confidence: float) -> tuple[float, float]:
-    """Exact (Clopper-Pearson) interval of a proportion k / n."""
-    if n == 0:
-        return math.nan, math.nan
-    a = (1 - confidence) / 2
-    lo = float(stats.beta.ppf(a, k, n - k + 1)) if k > 0 else 0.0
-    hi = float(stats.beta.ppf(1 - a, k + 1, n - k)) if k < n else 1.0
-    return lo, hi
-
-
 def detection_metrics(
     runs: pd.DataFrame,
     by: Sequence[str] | str | None = None,
@@ -203,7 +139,7 @@ def detection_metrics(
             fin = lat[np.isfinite(lat)]
             row["detected"] = len(fin)
             row["never_detected"] = int(np.sum(~np.isfinite(lat)))
-            lo, hi = _binomial_ci(len(fin), len(lat), confidence)
+            lo, hi = binomial_ci(len(fin), len(lat), confidence)
             row |= {"detected_fraction": len(fin) / len(lat) if len(lat) else math.nan,
                     "detected_fraction_lo": lo, "detected_fraction_hi": hi}  # fmt: skip
             for name, q in (("median", 0.5), ("p90", 0.9)):
@@ -219,7 +155,7 @@ def detection_metrics(
             row["false_alarms"] = int(fa)
             if "n_vehicles" in g and "timing.duration" in g:
                 vh = float((g["n_vehicles"] * g["timing.duration"]).sum()) / 3600.0
-                lo, hi = _poisson_ci(fa, vh, confidence)
+                lo, hi = poisson_ci(fa, vh, confidence)
                 row |= {"vehicle_hours": vh, "false_alarm_rate": fa / vh if vh > 0 else math.nan,
                         "false_alarm_rate_lo": lo, "false_alarm_rate_hi": hi}  # fmt: skip
         rows.append(row)
@@ -234,7 +170,7 @@ def run_costs(
     Parameters
     ----------
     runs : the `runs` table.
-    best : :func:`analysis.optimum.run_best_costs` output (run_id, best_cost), optional.
+    best : :func:`analysis.best_costs.run_best_costs` output (run_id, best_cost), optional.
     by : extra `runs` columns to carry along.
 
     Returns

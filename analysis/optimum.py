@@ -18,36 +18,20 @@ obstacle is projected onto the obstacle's boundary inflated by the vehicle radiu
 engine does for goals (Section II.D); that step may raise J, so the lowest J seen is kept.
 
 The answer is the best local minimum found, an upper bound on the true optimum: the
-regret ``final_cost / best - 1`` it gives is a lower bound on the real regret.
+regret ``final_cost / best - 1`` it gives is a lower bound on the real regret. Rebuilding
+each run's problem from a dataset and solving it is :mod:`analysis.best_costs`.
 """
 
 from __future__ import annotations
 
-import ast
-import hashlib
-import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
-import pyarrow.dataset as pds
 
-from desim.density import GaussianMixture, Uniform
-from desim.geometry import UNIT_SQUARE, project_outside_discs, tessellate, validate_region
+from desim.geometry import project_outside_discs, tessellate
+from desim.region import UNIT_SQUARE, validate_region
 
-if TYPE_CHECKING:
-    from analysis.load import Dataset
-
-__all__ = [
-    "BestConfiguration",
-    "RunProblem",
-    "best_configuration",
-    "dataset_best_costs",
-    "lloyd",
-    "run_best_costs",
-    "run_problem",
-]
+__all__ = ["BestConfiguration", "best_configuration", "lloyd"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -72,6 +56,7 @@ class BestConfiguration:
 
 
 def _obstacles(obstacles: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, np.ndarray]:
+    """Validated (centres (o, 2), radii (o,)); none: empty arrays."""
     if obstacles is None:
         return np.zeros((0, 2)), np.zeros(0)
     c = np.asarray(obstacles[0], float).reshape(-1, 2)
@@ -141,52 +126,55 @@ def lloyd(
         raise ValueError(f"points must be (n, 2) and free (n,), got {P.shape} and {mask.shape}")
     centres, radii = _obstacles(obstacles)
     diam = float(np.max(np.linalg.norm(reg[:, None] - reg[None], axis=2)))
-    idx = np.flatnonzero(mask)
+    lloyd_map = _LloydMap(reg, density, np.flatnonzero(mask), centres, radii)
+    return _iterate(lloyd_map, P, max_iter=max_iter, step_tol=tol * diam, memory=memory)
 
-    def evaluate(X: np.ndarray):
+
+@dataclass(frozen=True, eq=False)
+class _LloydMap:
+    """The constrained Lloyd map G of one problem: free rows to their cell centroids."""
+
+    region: np.ndarray
+    density: object
+    idx: np.ndarray  # the free rows
+    centres: np.ndarray
+    radii: np.ndarray
+
+    def __call__(self, X: np.ndarray):
         """J at X and the Lloyd image G(X) of the free rows (None if X is infeasible)."""
         try:
-            tess = tessellate(X, reg, density)
+            tess = tessellate(X, self.region, self.density)
         except ValueError:  # coincident points after an extrapolated step
             return None
-        g = tess.centroid[idx].copy()
-        for k in range(len(g) if len(radii) else 0):
-            q = project_outside_discs(g[k], centres, radii)
+        g = tess.centroid[self.idx].copy()
+        for k in range(len(g) if len(self.radii) else 0):
+            q = project_outside_discs(g[k], self.centres, self.radii)
             # A projection leaving Q would strand the vehicle: keep the centroid then.
-            g[k] = q if _inside(reg, q[None])[0] else g[k]
+            g[k] = q if _inside(self.region, q[None])[0] else g[k]
         return tess.total_cost, g
 
+    def admits(self, pts: np.ndarray) -> bool:
+        """Whether the rows of ``pts (k, 2)`` all lie in Q and outside every obstacle."""
+        ok = bool(np.all(_inside(self.region, pts)))
+        return ok and bool(np.all(_clear(pts, self.centres, self.radii)))
+
+
+def _iterate(
+    lloyd_map: _LloydMap, P: np.ndarray, *, max_iter: int, step_tol: float, memory: int
+) -> tuple[np.ndarray, float, int, bool]:
+    """The iterations of :func:`lloyd` from ``P``, keeping the lowest J seen."""
+    idx = lloyd_map.idx
     evals = 1
-    J, g = evaluate(P)
+    J, g = lloyd_map(P)
     best_P, best_J = P.copy(), J
     dX: list[np.ndarray] = []
     dF: list[np.ndarray] = []
     x, f = P[idx].ravel(), (g - P[idx]).ravel()
     for _ in range(max_iter):
-        if len(idx) == 0 or float(np.max(np.linalg.norm(f.reshape(-1, 2), axis=1))) <= tol * diam:
+        if len(idx) == 0 or float(np.max(np.linalg.norm(f.reshape(-1, 2), axis=1))) <= step_tol:
             return best_P, best_J, evals, True
-        plain = x + f
-        cand = plain
-        if memory and dF:
-            A = np.stack(dF, axis=1)
-            gamma = np.linalg.lstsq(A, f, rcond=None)[0]
-            cand = plain - (np.stack(dX, axis=1) + A) @ gamma
-            pts = cand.reshape(-1, 2)
-            ok = bool(np.all(_inside(reg, pts)))
-            ok = ok and bool(np.all(_clear(pts, centres, radii)))
-            if not ok:
-                cand = plain
-        X = P.copy()
-        X[idx] = cand.reshape(-1, 2)
-        res = evaluate(X)
-        evals += 1
-        if cand is not plain and (res is None or res[0] > J):
-            dX.clear()
-            dF.clear()
-            cand = plain
-            X[idx] = plain.reshape(-1, 2)
-            res = evaluate(X)
-            evals += 1
+        X, cand, res, used = _step(lloyd_map, P, x, f, J, dX, dF, memory)
+        evals += used
         if res is None:  # only if a plain step made two points coincide: give up here
             return best_P, best_J, evals, False
         J_new, g_new = res
@@ -200,6 +188,48 @@ def lloyd(
         if J < best_J:
             best_P, best_J = P.copy(), J
     return best_P, best_J, evals, False
+
+
+def _step(
+    lloyd_map: _LloydMap,
+    P: np.ndarray,
+    x: np.ndarray,
+    f: np.ndarray,
+    J: float,
+    dX: list[np.ndarray],
+    dF: list[np.ndarray],
+    memory: int,
+) -> tuple[np.ndarray, np.ndarray, tuple[float, np.ndarray] | None, int]:
+    """One iteration from ``P`` (free rows ``x``, Lloyd step ``f``, cost ``J``).
+
+    The Anderson-mixed point is taken if it is feasible and does not raise J; otherwise
+    the history ``dX``, ``dF`` is cleared and the plain Lloyd step ``x + f`` is taken.
+    Returns the new iterate X, its free rows (flat), G(X) and the tessellations used.
+    """
+    plain = x + f
+    cand = plain
+    if memory and dF:
+        cand = _anderson(plain, f, dX, dF)
+        if not lloyd_map.admits(cand.reshape(-1, 2)):
+            cand = plain
+    X = P.copy()
+    X[lloyd_map.idx] = cand.reshape(-1, 2)
+    res = lloyd_map(X)
+    if cand is not plain and (res is None or res[0] > J):
+        dX.clear()
+        dF.clear()
+        X[lloyd_map.idx] = plain.reshape(-1, 2)
+        return X, plain, lloyd_map(X), 2
+    return X, cand, res, 1
+
+
+def _anderson(
+    plain: np.ndarray, f: np.ndarray, dX: list[np.ndarray], dF: list[np.ndarray]
+) -> np.ndarray:
+    """Anderson mixing of the plain step over the last steps ``dX`` and residual changes ``dF``."""
+    A = np.stack(dF, axis=1)
+    gamma = np.linalg.lstsq(A, f, rcond=None)[0]
+    return plain - (np.stack(dX, axis=1) + A) @ gamma
 
 
 def _random_points(
@@ -287,214 +317,3 @@ def best_configuration(
     arr = np.array(costs)
     arr.setflags(write=False)
     return BestConfiguration(P, float(J), arr, total_it, conv)
-
-
-# ------------------------------------------------------------------ from a dataset
-
-
-@dataclass(frozen=True, eq=False)
-class RunProblem:
-    """The best-configuration problem of one run, rebuilt from its dataset rows.
-
-    Attributes
-    ----------
-    region : (k, 2) Q. density : φ. obstacles : (centres (o, 2), radii (o,)) inflated by
-    the vehicle radius. fixed : (m,) vehicle ids fixed (a navigation/stuck fault active
-    at the end). free : (f,) ids free. dead : ids under a total failure (left out of I).
-    positions : (n, 2) final positions (last timeseries sample).
-    """
-
-    region: np.ndarray
-    density: object
-    obstacles: tuple[np.ndarray, np.ndarray]
-    fixed: np.ndarray
-    free: np.ndarray
-    dead: np.ndarray
-    positions: np.ndarray
-
-    def key(self) -> bytes:
-        """Digest of everything the random multi-start depends on (not ``positions`` of
-        the free vehicles), so runs sharing a problem share its answer."""
-        h = hashlib.sha256()
-        for arr in (self.region, *self.obstacles, self.positions[self.fixed]):
-            h.update(np.ascontiguousarray(arr, float).tobytes())
-            h.update(b"|")
-        h.update(repr(self.density).encode())
-        h.update(str(len(self.free)).encode())
-        return h.digest()
-
-
-def _literal(value: object) -> Any:
-    if isinstance(value, str):
-        return ast.literal_eval(value)
-    return value
-
-
-def _density(row: pd.Series) -> object:
-    kind = row.get("density.kind", "uniform")
-    if kind in (None, "uniform") or (isinstance(kind, float) and math.isnan(kind)):
-        return Uniform()
-    if kind != "gaussian_mixture":
-        raise ValueError(f"density.kind must be uniform or gaussian_mixture, got {kind!r}")
-    return GaussianMixture(
-        np.asarray(_literal(row["density.weights"]), float),
-        np.asarray(_literal(row["density.means"]), float),
-        np.asarray(_literal(row["density.covariances"]), float),
-    )
-
-
-def _faults_at_end(row: pd.Series, events: pd.DataFrame | None) -> dict[int, str]:
-    """Vehicle -> fault kind in force at the end of the run.
-
-    Without events the schedule in the ``faults`` column is read; a fault with
-    ``trigger = "waypoint"`` is left out there (when it began is known from the events
-    only, and it may never have begun).
-    """
-    active: dict[int, str] = {}
-    if events is not None and len(events):
-        ev = events[events["kind"].isin(["fault_injected", "fault_cleared"])]
-        for r in ev.sort_values("seq").itertuples(index=False):
-            if r.kind == "fault_injected":
-                active[int(r.vehicle)] = str(r.detail)
-            else:
-                active.pop(int(r.vehicle), None)
-        return active
-    duration = float(row.get("timing.duration", math.inf))
-    for f in _literal(row.get("faults", "[]")) or []:
-        if f.get("trigger", "time") != "time":
-            continue
-        end = f.get("end")
-        if f["start"] < duration and (end is None or end >= duration):
-            active[int(f["vehicle"])] = f["kind"]
-    return active
-
-
-def run_problem(
-    row: pd.Series, timeseries: pd.DataFrame, events: pd.DataFrame | None = None
-) -> RunProblem:
-    """Rebuild one run's problem from its `runs` row, timeseries and (optional) events.
-
-    Which vehicles failed comes from the events (``fault_injected``/``fault_cleared``)
-    when given, else from the ``faults`` schedule column; a ``dead`` state in the last
-    timeseries sample also marks a total failure.
-    """
-    if not len(timeseries):
-        raise ValueError(f"run {row.get('run_id')}: no timeseries rows (recording off?)")
-    region = validate_region(np.asarray(_literal(row.get("region.vertices")), float))
-    obs = _literal(row.get("obstacles", "[]")) or []
-    clearance = float(row.get("fleet.radius", 0.0) or 0.0)
-    centres = np.array([o["center"] for o in obs], float).reshape(-1, 2)
-    radii = np.array([o["radius"] for o in obs], float) + clearance
-    last = timeseries[timeseries["t"] == timeseries["t"].max()].sort_values("vehicle")
-    n = int(row.get("n_vehicles", len(last)))
-    if len(last) != n or not np.array_equal(last["vehicle"].to_numpy(), np.arange(n)):
-        raise ValueError(f"run {row.get('run_id')}: last timeseries sample lacks vehicles")
-    pos = last[["x", "y"]].to_numpy(float)
-    faults = _faults_at_end(row, events)
-    dead = {v for v, k in faults.items() if k == "total"}
-    dead |= set(np.flatnonzero((last["state"] == "dead").to_numpy()).tolist())
-    fixed = sorted(v for v, k in faults.items() if k != "total" and v not in dead)
-    free = sorted(set(range(n)) - dead - set(fixed))
-    return RunProblem(
-        region, _density(row), (centres, radii),
-        np.array(fixed, int), np.array(free, int), np.array(sorted(dead), int), pos,
-    )  # fmt: skip
-
-
-def run_best_costs(
-    runs: pd.DataFrame,
-    timeseries: pd.DataFrame,
-    events: pd.DataFrame | None = None,
-    *,
-    seed: int = 0,
-    starts: int = 8,
-    max_iter: int = 500,
-) -> pd.DataFrame:
-    """Best reachable cost of every run (module docstring) as a tidy frame.
-
-    The random starts of a problem are drawn from ``SeedSequence(seed, spawn_key=<digest
-    of the problem>)``, so the answer does not depend on run order, and runs sharing a
-    problem (same fixed positions, region, density, fleet size) share the random part.
-
-    Returns
-    -------
-    DataFrame with columns run_id, best_cost, n_fixed, n_free, n_dead, note (why
-    best_cost is NaN, else None).
-    """
-    rows = []
-    cache: dict[bytes, BestConfiguration] = {}
-    ts_by_run = dict(tuple(timeseries.groupby("run_id"))) if len(timeseries) else {}
-    ev_by_run = dict(tuple(events.groupby("run_id"))) if events is not None and len(events) else {}
-    for _, row in runs.sort_values("run_id").iterrows():
-        rid = int(row["run_id"])
-        out = {"run_id": rid, "best_cost": math.nan, "n_fixed": pd.NA, "n_free": pd.NA,
-               "n_dead": pd.NA, "note": None}  # fmt: skip
-        ts = ts_by_run.get(rid)
-        if ts is None:
-            out["note"] = "no timeseries"
-            rows.append(out)
-            continue
-        ev = ev_by_run.get(rid, events.iloc[:0] if events is not None else None)
-        try:
-            prob = run_problem(row, ts, ev)
-        except (ValueError, SyntaxError, KeyError, TypeError) as exc:
-            out["note"] = str(exc)
-            rows.append(out)
-            continue
-        key = prob.key()
-        fixed_pos = prob.positions[prob.fixed]
-        common: dict[str, Any] = {"obstacles": prob.obstacles, "max_iter": max_iter}
-        if key not in cache:
-            digest = np.frombuffer(key[:16], dtype=np.uint32).tolist()
-            rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=tuple(digest)))
-            if len(prob.free):
-                cache[key] = best_configuration(
-                    fixed_pos, len(prob.free), prob.region, prob.density,
-                    rng=rng, starts=starts, **common,
-                )  # fmt: skip
-        own = best_configuration(
-            fixed_pos, len(prob.free), prob.region, prob.density,
-            rng=np.random.default_rng(0), starts=0, init=prob.positions[prob.free], **common,
-        )  # fmt: skip
-        best = min(own.cost, cache[key].cost) if key in cache else own.cost
-        out.update(best_cost=best, n_fixed=len(prob.fixed), n_free=len(prob.free),
-                   n_dead=len(prob.dead))  # fmt: skip
-        rows.append(out)
-    df = pd.DataFrame(rows, columns=["run_id", "best_cost", "n_fixed", "n_free", "n_dead", "note"])
-    for c in ("n_fixed", "n_free", "n_dead"):
-        df[c] = df[c].astype("Int64")
-    return df
-
-
-def _tail_filter(runs: pd.DataFrame) -> pds.Expression | None:
-    """Rows of the last two sampling intervals of each run: all a problem needs, so a
-    large sweep's timeseries is not read whole."""
-    need = ("run_id", "timing.duration", "recording.interval")
-    if not len(runs) or any(c not in runs.columns for c in need):
-        return None
-    expr = None
-    for (dur, dt), g in runs.groupby(["timing.duration", "recording.interval"]):
-        term = pds.field("run_id").isin(g["run_id"].tolist()) & (
-            pds.field("t") >= float(dur) - 2.0 * float(dt)
-        )
-        expr = term if expr is None else expr | term
-    return expr
-
-
-def dataset_best_costs(
-    dataset: Dataset, *, seed: int = 0, starts: int = 8, max_iter: int = 500
-) -> pd.DataFrame:
-    """:func:`run_best_costs` of every run of a dataset, reading only what it needs: the
-    last timeseries samples and the fault events."""
-    runs = dataset.runs
-    if "status" in runs.columns:
-        runs = runs[runs["status"].astype(str) != "error"]
-    ts = dataset.read(
-        "timeseries", ["run_id", "t", "vehicle", "x", "y", "state"], _tail_filter(runs)
-    )
-    ev = dataset.read(
-        "events",
-        ["run_id", "seq", "t", "vehicle", "kind", "detail"],
-        [("kind", "in", ["fault_injected", "fault_cleared"])],
-    )
-    return run_best_costs(runs, ts, ev, seed=seed, starts=starts, max_iter=max_iter)

@@ -4,30 +4,36 @@ Sections: summary, detection (seed Section V), cost against the no-help baseline
 best reachable configuration (eq. 2, :mod:`analysis.optimum`), help protocol (Section
 IV), network, violations per property, worst runs with their replay commands, errors.
 Metrics are plotted against every swept parameter (:func:`analysis.load.param_columns`);
-when nothing varies, their distributions over runs are shown instead. Figures are PNGs
-embedded as base64 ``data:`` URIs and the CSS is inline, so the file references nothing
-outside itself and can be mailed or archived as is. Nothing in it depends on the clock.
+when nothing varies, their distributions over runs are shown instead. Figures
+(:mod:`analysis.report_figures`) are PNGs embedded as base64 ``data:`` URIs and the CSS
+is inline (:mod:`analysis.report_html`), so the file references nothing outside itself
+and can be mailed or archived as is. Nothing in it depends on the clock.
 """
 
 from __future__ import annotations
 
-import base64
 import html
-import io
 import json
 import shlex
+from dataclasses import dataclass
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")  # files only: no display on CI machines
-import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
 from analysis import metrics as M
+from analysis.best_costs import dataset_best_costs
 from analysis.load import Dataset, load, param_columns
-from analysis.optimum import dataset_best_costs
+from analysis.report_figures import (
+    COST_PANELS,
+    DETECTION_PANELS,
+    PROTOCOL_PANELS,
+    against_params,
+    fates_figure,
+    histograms,
+    is_numeric,
+)
+from analysis.report_html import document, metric_text, note, table
 
 __all__ = ["write_report"]
 
@@ -35,104 +41,11 @@ _MAX_PLOTTED_PARAMS = 6
 _MAX_LEVELS = 12  # a numeric parameter with more distinct values is binned
 _BINS = 5
 _WORST = 10
-_CSS = """
-body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}
-h1{font-size:1.6em}h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:2em}
-table{border-collapse:collapse;font-size:.85em;margin:.6em 0}
-td,th{border:1px solid #ccc;padding:.25em .5em;text-align:right}
-th{background:#f0f0f0}td:first-child,th:first-child{text-align:left}
-code{background:#f4f4f4;padding:0 .2em}.note{color:#777;font-style:italic}
-img{max-width:100%;display:block;margin:.5em 0}
-"""
-
-# (column, low, high, axis label) of the plotted metrics.
-_DETECTION = [
-    ("detected_fraction", "detected_fraction_lo", "detected_fraction_hi",
-     "faults detected (%)"),
-    ("latency_median", "latency_median_lo", "latency_median_hi", "median detection latency (s)"),
-    ("latency_p90", "latency_p90_lo", "latency_p90_hi", "90th pct detection latency (s)"),
-    ("false_alarm_rate", "false_alarm_rate_lo", "false_alarm_rate_hi",
-     "false alarms per vehicle-hour"),
-]  # fmt: skip
-_COST = [
-    ("cost_vs_no_help_mean", "cost_vs_no_help_lo", "cost_vs_no_help_hi",
-     "mean final cost vs no help (%)"),
-    ("regret_mean", "regret_lo", "regret_hi", "mean regret vs best configuration (%)"),
-    ("regret_max", None, None, "max regret (%)"),
-]  # fmt: skip
-_PROTOCOL = [
-    ("success_rate", None, None, "episode success rate (%)"),
-    ("episodes_per_run", None, None, "help episodes per run"),
-    ("time_to_resolution_mean", None, None, "time to resolution (s)"),
-    ("messages_per_episode", None, None, "messages per episode"),
-]
-#: Ratios shown in percent, in tables and figures.
-_PERCENT_PREFIXES = ("cost_vs_no_help", "regret", "improved_fraction", "worsened_fraction",
-                     "success_rate", "detected_fraction", "fraction")  # fmt: skip
-
-
-def _is_percent(col: str) -> bool:
-    return col.startswith(_PERCENT_PREFIXES)
-
-
-def _png(fig: plt.Figure) -> str:
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=90, metadata={"Software": None})
-    plt.close(fig)
-    data = base64.b64encode(buf.getvalue()).decode("ascii")
-    return f'<img alt="figure" src="data:image/png;base64,{data}">'
-
-
-def _table(df: pd.DataFrame, max_rows: int = 60) -> str:
-    """HTML table; ratio columns are shown in percent and renamed ``name (%)``."""
-    if not len(df):
-        return '<p class="note">no rows</p>'
-    shown = _with_intervals(df.head(max_rows))
-    for c in shown.columns:
-        if _is_percent(str(c)) and pd.api.types.is_numeric_dtype(shown[c]):
-            # 1e-6 % is far below the solvers' tolerance: show it as 0, not as 4e-11
-            shown[c] = (shown[c] * 100.0).round(6)
-            shown = shown.rename(columns={c: f"{c} (%)"})
-    out = shown.to_html(index=False, border=0, na_rep="–", float_format=lambda x: f"{x:.4g}")
-    if len(df) > max_rows:
-        out += f'<p class="note">{len(df) - max_rows} more rows not shown</p>'
-    return out
-
-
-def _with_intervals(df: pd.DataFrame) -> pd.DataFrame:
-    """Merge ``x``, ``x_lo``, ``x_hi`` (or ``x_mean`` with ``x_lo``/``x_hi``) into one text
-    column ``x [95%]`` so that tables stay narrow."""
-    out = df.copy()
-    for c in list(df.columns):
-        base = str(c).removesuffix("_mean")
-        lo, hi = f"{base}_lo", f"{base}_hi"
-        if lo not in df or hi not in df or c in (lo, hi):
-            continue
-        k = 100.0 if _is_percent(str(c)) else 1.0
-        text = [
-            "–"
-            if pd.isna(v)
-            else f"{v * k:.4g}" + ("" if pd.isna(a) else f" [{a * k:.3g}, {b * k:.3g}]")
-            for v, a, b in zip(df[c], df[lo], df[hi], strict=True)
-        ]
-        name = f"{c} (%) [95%]" if k != 1.0 else f"{c} [95%]"
-        out[c] = text
-        out = out.drop(columns=[lo, hi]).rename(columns={c: name})
-    return out
-
-
-def _note(text: str) -> str:
-    return f'<p class="note">{html.escape(text)}</p>'
-
-
-def _numeric(runs: pd.DataFrame, p: str) -> bool:
-    col = runs[p]
-    return pd.api.types.is_numeric_dtype(col) and not pd.api.types.is_bool_dtype(col)
 
 
 def _plottable(runs: pd.DataFrame, params: list[str]) -> list[str]:
     """Swept parameters worth an axis: numeric ones, or with few distinct values."""
-    out = [p for p in params if _numeric(runs, p) or runs[p].astype(str).nunique() <= 24]
+    out = [p for p in params if is_numeric(runs, p) or runs[p].astype(str).nunique() <= 24]
     return out[:_MAX_PLOTTED_PARAMS]
 
 
@@ -143,7 +56,7 @@ def _binned(runs: pd.DataFrame, params: list[str]) -> tuple[pd.DataFrame, list[s
     out, names = runs, []
     for p in params:
         levels = runs[p].nunique()
-        if not _numeric(runs, p) or levels <= max(_BINS, min(_MAX_LEVELS, len(runs) // 2)):
+        if not is_numeric(runs, p) or levels <= max(_BINS, min(_MAX_LEVELS, len(runs) // 2)):
             continue
         if out is runs:
             out = runs.copy()
@@ -153,96 +66,7 @@ def _binned(runs: pd.DataFrame, params: list[str]) -> tuple[pd.DataFrame, list[s
     return out, names
 
 
-def _against_params(
-    tables: dict[str, pd.DataFrame], specs: list, runs: pd.DataFrame, title: str
-) -> str:
-    """One row of panels per swept parameter, one column per metric (other parameters
-    pooled); error bars are 95% intervals, "n/a" marks a value with no data."""
-    specs = [s for s in specs if any(s[0] in t for t in tables.values())]
-    if not specs or not tables:
-        return ""
-    params = list(tables)
-    fig, axes = plt.subplots(
-        len(params), len(specs), figsize=(3.7 * len(specs), 3.0 * len(params)),
-        squeeze=False, constrained_layout=True,
-    )  # fmt: skip
-    for r, p in enumerate(params):
-        t = tables[p]
-        numeric = _numeric(runs, p)
-        x = t[p].to_numpy(float) if numeric else np.arange(len(t), dtype=float)
-        for c, (col, lo, hi, label) in enumerate(specs):
-            ax = axes[r][c]
-            if col not in t:
-                ax.set_axis_off()
-                continue
-            scale = 100.0 if _is_percent(col) else 1.0
-            y = t[col].to_numpy(float) * scale
-            if lo and lo in t and hi in t:
-                err = np.vstack([y - t[lo].to_numpy(float) * scale,
-                                 t[hi].to_numpy(float) * scale - y])  # fmt: skip
-                ax.errorbar(x, y, yerr=np.nan_to_num(np.abs(err)), fmt="o-", capsize=3,
-                            label="estimate, 95% interval")  # fmt: skip
-                ax.legend(fontsize=7)
-            else:
-                ax.plot(x, y, "o-")
-            for xv in x[~np.isfinite(y)]:
-                ax.annotate("n/a", (xv, 0), xycoords=("data", "axes fraction"),
-                            xytext=(0, 4), textcoords="offset points", ha="center",
-                            fontsize=8, color="tab:red")  # fmt: skip
-            if numeric:
-                ax.set_xticks(x)
-                ax.tick_params(axis="x", labelsize=7)
-                span = float(np.ptp(x)) if len(x) else 0.0
-                pad = 0.08 * span if span > 0 else 0.5  # the same x range in every panel
-                ax.set_xlim(float(np.min(x)) - pad, float(np.max(x)) + pad)
-            else:
-                ax.set_xticks(x, [str(v)[:14] for v in t[p]], rotation=30, fontsize=7)
-                ax.set_xlim(-0.5, len(x) - 0.5)
-            ylo, yhi = ax.get_ylim()
-            ax.set_ylim(min(ylo, 0.0), max(yhi, 0.0))  # zero in view: no exaggerated slopes
-            ax.set_xlabel(p)
-            ax.set_ylabel(label)
-            ax.grid(alpha=0.3)
-    fig.suptitle(title)
-    return _png(fig)
-
-
-def _histograms(series: list[tuple[np.ndarray, str]], title: str) -> str:
-    series = [(v[np.isfinite(v)], lab) for v, lab in series]
-    series = [(v, lab) for v, lab in series if len(v)]
-    if not series:
-        return ""
-    fig, axes = plt.subplots(1, len(series), figsize=(4.5 * len(series), 3.2), squeeze=False,
-                             constrained_layout=True)  # fmt: skip
-    for ax, (v, lab) in zip(axes[0], series, strict=True):
-        ax.hist(v, bins=min(30, max(5, len(v))), color="tab:blue", alpha=0.8)
-        ax.set_xlabel(lab)
-        ax.set_ylabel("runs")
-        ax.grid(alpha=0.3)
-    fig.suptitle(title)
-    return _png(fig)
-
-
-def _fmt(row: pd.Series, col: str, unit: str = "") -> str | None:
-    """``value [lo, hi] unit`` of one metric, percent for ratios; None if absent."""
-    if col not in row or pd.isna(row[col]):
-        return None
-    k = 100.0 if _is_percent(col) else 1.0
-    unit = "%" if _is_percent(col) else unit
-    base = col.removesuffix("_mean")
-    lo, hi = row.get(f"{base}_lo"), row.get(f"{base}_hi")
-    r = 6 if k != 1.0 else 300  # see _table: 1e-6 % is solver noise
-
-    def num(v: float) -> str:
-        return f"{round(v * k, r) + 0.0:.4g}"
-
-    text = num(row[col])
-    if lo is not None and hi is not None and not (pd.isna(lo) or pd.isna(hi)):
-        text += f" [{num(lo)}, {num(hi)}]"
-    return f"{text} {unit}".strip()
-
-
-def _summary(det: pd.DataFrame, cost: pd.DataFrame, proto: pd.DataFrame) -> str:
+def _key_figures(det: pd.DataFrame, cost: pd.DataFrame, proto: pd.DataFrame) -> str:
     """Key figures over all usable runs, with 95% intervals in brackets."""
     spec = [
         (det, "runs", "runs analysed", ""),
@@ -265,35 +89,15 @@ def _summary(det: pd.DataFrame, cost: pd.DataFrame, proto: pd.DataFrame) -> str:
     rows = []
     for frame, col, label, unit in spec:
         if len(frame):
-            text = _fmt(frame.iloc[0], col, unit)
+            text = metric_text(frame.iloc[0], col, unit)
             if text is not None:
                 rows.append({"figure": label, "value [95% interval]": text})
-    return _table(pd.DataFrame(rows))
+    return table(pd.DataFrame(rows))
 
 
 def _per_param(fn, runs: pd.DataFrame, params: list[str], **kw) -> dict[str, pd.DataFrame]:
+    """The metric table ``fn`` by each parameter alone (the others pooled)."""
     return {p: fn(runs, [p], **kw) for p in params}
-
-
-def _fates_figure(runs: pd.DataFrame, params: list[str]) -> str:
-    if not params:
-        return ""
-    p = params[0]
-    t = M.network_metrics(runs, [p])
-    if not len(t) or t["messages"].sum() == 0:
-        return ""
-    wide = t.pivot_table(index=p, columns="fate", values="messages", aggfunc="sum").fillna(0)
-    wide = wide.loc[:, wide.sum(axis=0) > 0]
-    fig, ax = plt.subplots(figsize=(6.5, 3.4), constrained_layout=True)
-    bottom = np.zeros(len(wide))
-    for fate in wide.columns:
-        ax.bar([str(v) for v in wide.index], wide[fate], bottom=bottom, label=fate)
-        bottom += wide[fate].to_numpy()
-    ax.set_xlabel(p)
-    ax.set_ylabel("message records")
-    ax.legend(fontsize=7)
-    ax.set_title("messages by fate")
-    return _png(fig)
 
 
 def _replay(root: str, run_id: int) -> str:
@@ -302,28 +106,78 @@ def _replay(root: str, run_id: int) -> str:
 
 
 def _worst(per_run: pd.DataFrame, col: str, root: str, extra: list[str]) -> str:
+    """The ``_WORST`` runs of highest ``col``, with their replay commands."""
     if col not in per_run or not per_run[col].notna().any():
-        return _note(f"no {col} figures")
+        return note(f"no {col} figures")
     top = per_run.dropna(subset=[col]).sort_values(col, ascending=False).head(_WORST).copy()
     top["replay"] = [_replay(root, r) for r in top["run_id"]]
     cols = ["run_id", "seed", col, *[c for c in extra if c in top and c != col], "replay"]
-    return _table(top[cols])
+    return table(top[cols])
 
 
 def _sweep_info(root: Path) -> str:
+    """The sweep's name, seed and code version from ``sweep.json`` ("" without one)."""
     path = root / "sweep.json"
     if not path.is_file():
         return ""
     try:
         info = json.loads(path.read_text())
     except (OSError, ValueError):
-        return _note("sweep.json is unreadable")
+        return note("sweep.json is unreadable")
     keep = {k: info[k] for k in ("name", "root_seed", "seed", "code_version", "version", "runs")
             if k in info}  # fmt: skip
     if not keep:
         return ""
     return "<p>" + ", ".join(f"{html.escape(k)}: <code>{html.escape(str(v))}</code>"
                              for k, v in keep.items()) + "</p>"  # fmt: skip
+
+
+@dataclass(frozen=True, eq=False)
+class _Inputs:
+    """What the sections read: the runs, their grouping for figures, the regret baseline.
+
+    ``g_runs`` is ``runs`` with the ``binned`` parameters replaced by their bin medians;
+    ``plotted`` are the parameters given an axis; ``best`` is None without regret; ``rng``
+    is the one bootstrap source, drawn from by the sections in report order.
+    """
+
+    root: Path
+    runs: pd.DataFrame
+    status: pd.Series
+    ok_runs: pd.DataFrame
+    params: list[str]
+    plotted: list[str]
+    g_runs: pd.DataFrame
+    binned: list[str]
+    best: pd.DataFrame | None
+    per_run: pd.DataFrame
+    rng: np.random.Generator
+
+
+def _read_inputs(dataset_dir: str | Path, seed: int, best_starts: int, regret: bool) -> _Inputs:
+    """Load the dataset and compute what every section shares (raises if it has no run)."""
+    root = Path(dataset_dir)
+    ds: Dataset = load(root)
+    runs = ds.runs
+    if not len(runs):
+        raise ValueError(f"dataset_dir {str(dataset_dir)!r} has no finished run")
+    rng = np.random.default_rng(seed)
+    params = param_columns(runs)
+    plotted = _plottable(runs, params)
+    g_runs, binned = _binned(runs, plotted)
+    status = runs["status"].astype(str) if "status" in runs else pd.Series(["ok"] * len(runs))
+    ok_runs = runs[status != "error"]
+    best = None
+    if regret and len(ok_runs):
+        best = dataset_best_costs(ds, seed=seed, starts=best_starts)
+    per_run = M.run_costs(runs, best, plotted)
+    for c in ("detection_latency_mean", "false_alarms", "status", "event_digest"):
+        if c in runs:
+            per_run = per_run.merge(runs[["run_id", c]], on="run_id", how="left")
+    return _Inputs(
+        root=root, runs=runs, status=status, ok_runs=ok_runs, params=params,
+        plotted=plotted, g_runs=g_runs, binned=binned, best=best, per_run=per_run, rng=rng,
+    )  # fmt: skip
 
 
 def write_report(
@@ -349,162 +203,180 @@ def write_report(
     -------
     The path written.
     """
-    root = Path(dataset_dir)
-    ds: Dataset = load(root)
-    runs = ds.runs
-    if not len(runs):
-        raise ValueError(f"dataset_dir {str(dataset_dir)!r} has no finished run")
+    d = _read_inputs(dataset_dir, seed, best_starts, regret)
     out = Path(out_html)
-    rng = np.random.default_rng(seed)
-    params = param_columns(runs)
-    plotted = _plottable(runs, params)
-    g_runs, binned = _binned(runs, plotted)
-    status = runs["status"].astype(str) if "status" in runs else pd.Series(["ok"] * len(runs))
-    ok_runs = runs[status != "error"]
-    best = None
-    if regret and len(ok_runs):
-        best = dataset_best_costs(ds, seed=seed, starts=best_starts)
-    per_run = M.run_costs(runs, best, plotted)
-    for c in ("detection_latency_mean", "false_alarms", "status", "event_digest"):
-        if c in runs:
-            per_run = per_run.merge(runs[["run_id", c]], on="run_id", how="left")
-    parts: list[str] = [f"<h1>desim report: {html.escape(str(root))}</h1>", _sweep_info(root)]
+    # The bootstrap draws from d.rng in this order: all runs first, then section by section.
+    det_all = M.detection_metrics(d.runs, rng=d.rng)
+    cost_all = M.cost_metrics(d.runs, best=d.best, rng=d.rng)
+    parts = [
+        f"<h1>desim report: {html.escape(str(d.root))}</h1>",
+        _sweep_info(d.root),
+        *_summary_section(d, det_all, cost_all),
+        *_detection_section(d, det_all),
+        *_cost_section(d, cost_all, best_starts),
+        *_protocol_section(d),
+        *_network_section(d),
+        *_violations_section(d),
+        *_worst_section(d),
+    ]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(document(d.root, parts), encoding="utf-8")
+    return out
 
-    # --- summary
-    parts.append("<h2>Summary</h2>")
-    counts = status.value_counts().to_dict()
-    parts.append(
+
+def _summary_section(d: _Inputs, det_all: pd.DataFrame, cost_all: pd.DataFrame) -> list[str]:
+    """Run counts, the swept parameters' values and the key figures over all runs."""
+    runs = d.runs
+    counts = d.status.value_counts().to_dict()
+    parts = [
+        "<h2>Summary</h2>",
         f"<p>{len(runs)} runs ({', '.join(f'{k}: {v}' for k, v in sorted(counts.items()))}); "
         f"scenarios: {html.escape(', '.join(sorted(runs['scenario'].astype(str).unique())))}"
-        f"; total wall time {float(runs.get('wall_s', pd.Series([0.0])).sum()):.1f} s.</p>"
-    )
-    if params:
-        vals = {
-            p: [f"{v:.4g}" for v in sorted(runs[p].dropna().unique())]
-            if _numeric(runs, p)
-            else sorted({str(v) for v in runs[p].tolist()})
-            for p in params
-        }
-        parts.append("<p>Swept parameters: " + "; ".join(
-            f"<code>{html.escape(p)}</code> = {html.escape(', '.join(v[:8]))}"
-            + (" …" if len(v) > 8 else "") for p, v in vals.items()) + "</p>")  # fmt: skip
+        f"; total wall time {float(runs.get('wall_s', pd.Series([0.0])).sum()):.1f} s.</p>",
+    ]
+    if d.params:
+        parts.append(_swept_values(runs, d.params))
     else:
-        parts.append(_note("no parameter varies across runs: distributions over runs shown"))
-    if binned:
-        parts.append(_note(
+        parts.append(note("no parameter varies across runs: distributions over runs shown"))
+    if d.binned:
+        parts.append(note(
             f"continuous parameters grouped into {_BINS} quantile bins, each labelled by its "
-            f"median value: {', '.join(binned)}"
+            f"median value: {', '.join(d.binned)}"
         ))  # fmt: skip
-    det_all = M.detection_metrics(runs, rng=rng)
-    cost_all = M.cost_metrics(runs, best=best, rng=rng)
-    proto_all = M.protocol_metrics(runs)
-    parts.append(_summary(det_all, cost_all, proto_all))
+    parts.append(_key_figures(det_all, cost_all, M.protocol_metrics(runs)))
+    return parts
 
-    # --- detection
-    parts.append("<h2>Fault detection (sign test, seed Section V)</h2>")
-    det = M.detection_metrics(g_runs, plotted, rng=rng) if plotted else det_all
-    parts.append(_table(det))
+
+def _swept_values(runs: pd.DataFrame, params: list[str]) -> str:
+    """Each swept parameter with its first eight values, sorted."""
+    vals = {
+        p: [f"{v:.4g}" for v in sorted(runs[p].dropna().unique())]
+        if is_numeric(runs, p)
+        else sorted({str(v) for v in runs[p].tolist()})
+        for p in params
+    }
+    return "<p>Swept parameters: " + "; ".join(
+        f"<code>{html.escape(p)}</code> = {html.escape(', '.join(v[:8]))}"
+        + (" …" if len(v) > 8 else "") for p, v in vals.items()) + "</p>"  # fmt: skip
+
+
+def _detection_section(d: _Inputs, det_all: pd.DataFrame) -> list[str]:
+    """Sign-test detection per group, against each swept parameter or as a histogram."""
+    parts = ["<h2>Fault detection (sign test, seed Section V)</h2>"]
+    det = M.detection_metrics(d.g_runs, d.plotted, rng=d.rng) if d.plotted else det_all
+    parts.append(table(det))
     if det.attrs.get("missing"):
-        parts.append(_note(f"columns missing: {', '.join(det.attrs['missing'])}"))
-    if plotted:
-        tabs = _per_param(M.detection_metrics, g_runs, plotted, rng=rng)
-        parts.append(_against_params(tabs, _DETECTION, g_runs, "detection vs swept parameters"))
-    elif "detection_latencies" in runs:
-        lat = M.flatten_latencies(ok_runs["detection_latencies"])
-        parts.append(_histograms([(lat, "detection latency (s)")], "detection latency"))
+        parts.append(note(f"columns missing: {', '.join(det.attrs['missing'])}"))
+    if d.plotted:
+        tabs = _per_param(M.detection_metrics, d.g_runs, d.plotted, rng=d.rng)
+        parts.append(
+            against_params(tabs, DETECTION_PANELS, d.g_runs, "detection vs swept parameters")
+        )
+    elif "detection_latencies" in d.runs:
+        lat = M.flatten_latencies(d.ok_runs["detection_latencies"])
+        parts.append(histograms([(lat, "detection latency (s)")], "detection latency"))
+    return parts
 
-    # --- cost
-    parts.append("<h2>Coverage cost (eq. 2)</h2>")
-    parts.append(_note(
+
+def _cost_section(d: _Inputs, cost_all: pd.DataFrame, best_starts: int) -> list[str]:
+    """Final cost against the no-help baseline and the best configuration (eq. 2)."""
+    parts = ["<h2>Coverage cost (eq. 2)</h2>"]
+    parts.append(note(
         "cost vs no help = final / no_help_final_cost − 1 (same seed, protocol off; < 0: the "
         "protocol helped). Regret = final / best − 1, best = lowest cost found centrally "
         f"(multi-start constrained Lloyd, {best_starts} random starts + the run's final "
         "positions) with the failed vehicles fixed at their final positions."
     ))  # fmt: skip
-    cost = M.cost_metrics(g_runs, plotted, best=best, rng=rng) if plotted else cost_all
-    parts.append(_table(cost))
+    best = d.best
+    cost = M.cost_metrics(d.g_runs, d.plotted, best=best, rng=d.rng) if d.plotted else cost_all
+    parts.append(table(cost))
     if best is not None and best["note"].notna().any():
         bad = best[best["note"].notna()]
-        parts.append(_note(f"no best configuration for {len(bad)} runs: {bad['note'].iloc[0]}"))
-    if plotted:
-        tabs = _per_param(M.cost_metrics, g_runs, plotted, best=best, rng=rng)
-        parts.append(_against_params(tabs, _COST, g_runs, "cost vs swept parameters"))
+        parts.append(note(f"no best configuration for {len(bad)} runs: {bad['note'].iloc[0]}"))
+    if d.plotted:
+        tabs = _per_param(M.cost_metrics, d.g_runs, d.plotted, best=best, rng=d.rng)
+        parts.append(against_params(tabs, COST_PANELS, d.g_runs, "cost vs swept parameters"))
     else:
-        hs = [(per_run[c].to_numpy(float) * 100, lab) for c, lab in
+        hs = [(d.per_run[c].to_numpy(float) * 100, lab) for c, lab in
               (("cost_vs_no_help", "final cost vs no help (%)"),
-               ("regret", "regret vs best configuration (%)")) if c in per_run]  # fmt: skip
-        parts.append(_histograms(hs, "cost over runs"))
+               ("regret", "regret vs best configuration (%)")) if c in d.per_run]  # fmt: skip
+        parts.append(histograms(hs, "cost over runs"))
+    return parts
 
-    # --- protocol
-    parts.append("<h2>Help protocol (seed Section IV)</h2>")
-    proto = M.protocol_metrics(g_runs, plotted)
+
+def _protocol_section(d: _Inputs) -> list[str]:
+    """Help-episode outcomes per group (seed Section IV), skipped without the counters."""
+    parts = ["<h2>Help protocol (seed Section IV)</h2>"]
+    proto = M.protocol_metrics(d.g_runs, d.plotted)
     if len(proto.attrs["missing"]) == len(M.PROTOCOL_COLUMNS):
-        parts.append(_note("this dataset has no protocol columns (episodes_*, ...): skipped"))
-    else:
-        if proto.attrs["missing"]:
-            parts.append(_note(f"columns missing: {', '.join(proto.attrs['missing'])}"))
-        parts.append(_table(proto))
-        if plotted:
-            tabs = _per_param(M.protocol_metrics, g_runs, plotted)
-            parts.append(_against_params(tabs, _PROTOCOL, g_runs, "protocol vs swept parameters"))
+        parts.append(note("this dataset has no protocol columns (episodes_*, ...): skipped"))
+        return parts
+    if proto.attrs["missing"]:
+        parts.append(note(f"columns missing: {', '.join(proto.attrs['missing'])}"))
+    parts.append(table(proto))
+    if d.plotted:
+        tabs = _per_param(M.protocol_metrics, d.g_runs, d.plotted)
+        parts.append(
+            against_params(tabs, PROTOCOL_PANELS, d.g_runs, "protocol vs swept parameters")
+        )
+    return parts
 
-    # --- network
-    parts.append("<h2>Network: messages by fate</h2>")
-    net = M.network_metrics(g_runs, plotted[:1])
+
+def _network_section(d: _Inputs) -> list[str]:
+    """Message records by fate, by the first plotted parameter."""
+    parts = ["<h2>Network: messages by fate</h2>"]
+    keys = d.plotted[:1]
+    net = M.network_metrics(d.g_runs, keys)
     if not len(net) or net["messages"].sum() == 0:
-        parts.append(_note("no messages were sent in these runs"))
-    else:
-        keys = plotted[:1]
-        wide = (
-            net.pivot_table(index=keys or None, columns="fate", values="messages", aggfunc="sum")
-            if keys
-            else net.set_index("fate")[["messages"]].T
-        )
-        wide = wide.loc[:, wide.sum(axis=0) > 0]  # fates that never happened: no column
-        wide.insert(0, "records", wide.sum(axis=1))
-        wide.columns.name = None
-        parts.append(_note("message records by fate (a duplicate copy is its own record)"))
-        parts.append(_table(wide.reset_index(drop=not keys)))
-        parts.append(_fates_figure(g_runs, plotted))
+        parts.append(note("no messages were sent in these runs"))
+        return parts
+    wide = (
+        net.pivot_table(index=keys or None, columns="fate", values="messages", aggfunc="sum")
+        if keys
+        else net.set_index("fate")[["messages"]].T
+    )
+    wide = wide.loc[:, wide.sum(axis=0) > 0]  # fates that never happened: no column
+    wide.insert(0, "records", wide.sum(axis=1))
+    wide.columns.name = None
+    parts.append(note("message records by fate (a duplicate copy is its own record)"))
+    parts.append(table(wide.reset_index(drop=not keys)))
+    parts.append(fates_figure(d.g_runs, d.plotted))
+    return parts
 
-    # --- violations
-    parts.append("<h2>Violations per property</h2>")
-    vio = M.violation_metrics(g_runs, plotted[:1])
+
+def _violations_section(d: _Inputs) -> list[str]:
+    """Violations per safety property and group, and the runs with status violation."""
+    parts = ["<h2>Violations per property</h2>"]
+    vio = M.violation_metrics(d.g_runs, d.plotted[:1])
     if vio.attrs["missing"]:
-        parts.append(_note("this dataset has no violations_<property> columns: skipped"))
+        parts.append(note("this dataset has no violations_<property> columns: skipped"))
     else:
-        parts.append(_table(vio))
-    bad_status = int((status == "violation").sum())
+        parts.append(table(vio))
+    bad_status = int((d.status == "violation").sum())
     parts.append(f"<p>runs with status <code>violation</code>: {bad_status}</p>")
+    return parts
 
-    # --- worst runs
-    parts.append("<h2>Worst runs</h2>")
+
+def _worst_section(d: _Inputs) -> list[str]:
+    """The runs of highest regret and cost vs no help, then errors, with replay commands."""
+    root = str(d.root)
     extra = ["final_cost", "no_help_final_cost", "best_cost", "regret", "cost_vs_no_help",
-             "status", *plotted]  # fmt: skip
-    parts.append("<h3>Highest regret</h3>" + _worst(per_run, "regret", str(root), extra))
-    parts.append(
-        "<h3>Highest cost vs no help</h3>" + _worst(per_run, "cost_vs_no_help", str(root), extra)
+             "status", *d.plotted]  # fmt: skip
+    parts = [
+        "<h2>Worst runs</h2>",
+        "<h3>Highest regret</h3>" + _worst(d.per_run, "regret", root, extra),
+        "<h3>Highest cost vs no help</h3>" + _worst(d.per_run, "cost_vs_no_help", root, extra),
+        "<h3>Errors and violations</h3>",
+    ]
+    errs = d.runs[d.status.isin(["error", "violation"])]
+    if not len(errs):
+        return [*parts, note("none")]
+    rows = "".join(
+        f"<tr><td>{int(r.run_id)}</td><td>{html.escape(str(r.status))}</td>"
+        f"<td>{html.escape(str(getattr(r, 'error', '') or ''))[:300]}</td>"
+        f"<td><code>{html.escape(_replay(root, r.run_id))}</code></td></tr>"
+        for r in errs.head(50).itertuples()
     )
-    errs = runs[status.isin(["error", "violation"])]
-    parts.append("<h3>Errors and violations</h3>")
-    if len(errs):
-        rows = "".join(
-            f"<tr><td>{int(r.run_id)}</td><td>{html.escape(str(r.status))}</td>"
-            f"<td>{html.escape(str(getattr(r, 'error', '') or ''))[:300]}</td>"
-            f"<td><code>{html.escape(_replay(str(root), r.run_id))}</code></td></tr>"
-            for r in errs.head(50).itertuples()
-        )
-        parts.append("<table><tr><th>run_id</th><th>status</th><th>error</th><th>replay</th>"
-                     f"</tr>{rows}</table>")  # fmt: skip
-    else:
-        parts.append(_note("none"))
-
-    body = "\n".join(p for p in parts if p)
-    text = (
-        '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
-        f"<title>desim report {html.escape(root.name)}</title><style>{_CSS}</style></head>"
-        f"<body>\n{body}\n</body></html>\n"
-    )
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text, encoding="utf-8")
-    return out
+    errors = ("<table><tr><th>run_id</th><th>status</th><th>error</th><th>replay</th>"
+              f"</tr>{rows}</table>")  # fmt: skip
+    return [*parts, errors]

@@ -25,9 +25,10 @@ from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import desim.density as dens_mod
+import desim.quadrature as quad
 from desim.density import GaussianMixture, Uniform
-from desim.geometry import UNIT_SQUARE, tessellate, voronoi_cell
+from desim.geometry import tessellate, voronoi_cell
+from desim.region import UNIT_SQUARE
 
 GAUSS = GaussianMixture.isotropic([[0.3, 0.35], [0.7, 0.65]], [0.05, 0.1], weights=[1.0, 1.0])
 
@@ -61,13 +62,13 @@ def grid_baseline(P: np.ndarray, density, m: int = 200):
 
 def refined(P: np.ndarray):
     """desim's Gaussian moments with 4x finer sub-intervals and 20 nodes (error estimate)."""
-    saved = dens_mod._GL_P, dens_mod._GL_RHO, dens_mod._GL_X, dens_mod._GL_W
+    saved = quad.GL_P, quad.GL_RHO, quad.GL_X, quad.GL_W
     try:
-        dens_mod._GL_P, dens_mod._GL_RHO = 20, saved[1] / 4
-        dens_mod._GL_X, dens_mod._GL_W = np.polynomial.legendre.leggauss(20)
+        quad.GL_P, quad.GL_RHO = 20, saved[1] / 4
+        quad.GL_X, quad.GL_W = np.polynomial.legendre.leggauss(20)
         return tessellate(P, UNIT_SQUARE, GAUSS)
     finally:
-        dens_mod._GL_P, dens_mod._GL_RHO, dens_mod._GL_X, dens_mod._GL_W = saved
+        quad.GL_P, quad.GL_RHO, quad.GL_X, quad.GL_W = saved
 
 
 def main() -> None:

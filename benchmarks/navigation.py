@@ -33,7 +33,8 @@ from collections import deque
 import numpy as np
 
 from desim.detector import DetectorConfig, SignTestDetector, count_decreases, sign_test_pvalue
-from desim.navigation import NavigationConfig, eta_gradient, flow_path
+from desim.flow import flow_path
+from desim.navigation import NavigationConfig, eta_gradient
 
 SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
 CFG = NavigationConfig()

@@ -9,7 +9,7 @@ the same run, and the script prints medians and ratios against ``bare put/get``:
 
 - ``bare put/get``: ``store.put(x)``; consumer ``yield store.get()``;
 - ``bare get|timeout``: same, consumer waits with the naive ``get() | timeout(t)``
-  (the buggy idiom :func:`desim.network.receive` replaces; shown for its cost only);
+  (the buggy idiom :func:`desim.channel.receive` replaces; shown for its cost only);
 - ``channel + get``: :meth:`Channel.send`, consumer ``yield inbox.get()``;
 - ``channel + receive``: :meth:`Channel.send`, consumer ``yield from receive(...)``
   (the path the agents use; target: within 2x of ``bare put/get``);
@@ -33,7 +33,8 @@ from collections.abc import Callable
 import numpy as np
 import simpy
 
-from desim.network import Channel, NetworkConfig, receive
+from desim.channel import Channel, receive
+from desim.network import NetworkConfig
 
 DT = 0.001  # simulated send period (s); latency ~0.01 s, so ~10 messages are in flight
 WAIT = 0.5  # receive timeout (s)

@@ -4,7 +4,7 @@ Public API: :func:`simulate` runs a :class:`Scenario` and returns a :class:`RunR
 holding the run's tables (docs/reading.md 5) in memory.
 """
 
-from desim.scenario import Scenario
 from desim.engine import RunResult, simulate
+from desim.scenario import Scenario
 
 __all__ = ["RunResult", "Scenario", "simulate"]

@@ -15,10 +15,10 @@ import numpy as np
 import pandas as pd
 
 from desim import agents
-from desim.scenario import Scenario
 from desim.outcomes import monitor_outcomes, run_outcomes
 from desim.recording import event_digest
 from desim.rng import Streams, run_seed_sequence
+from desim.scenario import Scenario
 from desim.world import World
 from protocol.invariants import MONITORED
 
@@ -90,7 +90,9 @@ def simulate(
     help_enabled : False runs the no-help baseline itself.
     """
     if not isinstance(scenario, Scenario):
-        raise TypeError(f"scenario must be a desim.scenario.Scenario, got {type(scenario).__name__}")
+        raise TypeError(
+            f"scenario must be a desim.scenario.Scenario, got {type(scenario).__name__}"
+        )
     seed = scenario.seed if seed is None else seed
     seq = seed_sequence if seed_sequence is not None else run_seed_sequence(seed)
     t0 = time.perf_counter()

@@ -21,20 +21,12 @@ import math
 
 import numpy as np
 
-from desim.density import (
-    _GL_C0,
-    _GL_P,
-    _GL_RHO,
-    _GL_TIERS,
-    _SMALL_CELL,
-    _TINY,
-    _TWO_PI,
-    GaussianMixture,
-)
+from desim.density import GaussianMixture
+from desim.quadrature import GL_C0, GL_P, GL_RHO, GL_TIERS, SMALL_CELL, TINY, TWO_PI
 
 __all__ = ["GaussCells"]
 
-_INV_SQRT_2PI = 1.0 / math.sqrt(_TWO_PI)
+INV_SQRT_2PI = 1.0 / math.sqrt(TWO_PI)
 _INV_SQRT_2 = 1.0 / math.sqrt(2.0)
 
 
@@ -43,23 +35,23 @@ def _rule(p: int) -> list[tuple[float, float]]:
     return list(zip(x.tolist(), w.tolist(), strict=True))
 
 
-_TIERS = [(_rule(p), rho) for p, rho in _GL_TIERS]
-_FULL = _rule(_GL_P)
+_TIERS = [(_rule(p), rho) for p, rho in GL_TIERS]
+_FULL = _rule(GL_P)
 
 
 def _ndtr(x: float) -> float:
     return 0.5 * math.erfc(-x * _INV_SQRT_2)
 
 
-def _dphi(t1: float, t2: float) -> float:
-    """Φ(t2) - Φ(t1), on the side of the tail that keeps precision (as density._dphi)."""
+def dphi(t1: float, t2: float) -> float:
+    """Φ(t2) - Φ(t1), on the side of the tail that keeps precision (as density.dphi)."""
     if t1 >= 0.0:
         return _ndtr(-t1) - _ndtr(-t2)
     return _ndtr(t2) - _ndtr(t1)
 
 
 def _gl(a: float, h: float, d2: float, split: bool, rule: list) -> float:
-    """Σ_k w_k k(τ_k) on [a, a + h] (density._gl_sum for one interval)."""
+    """Σ_k w_k k(τ_k) on [a, a + h] (density.gl_sum for one interval)."""
     mid, half = a + 0.5 * h, 0.5 * h
     acc = 0.0
     if split:
@@ -76,20 +68,20 @@ def _gl(a: float, h: float, d2: float, split: bool, rule: list) -> float:
 
 
 def _edge_mass(ell: float, t1: float, d: float, rmax: float, split: bool) -> float:
-    """``∫_{t1}^{t1+ell} k dτ`` of one edge (density._edge_mass_integrals)."""
-    load = ell * (rmax + _GL_C0)
+    """``∫_{t1}^{t1+ell} k dτ`` of one edge (density.edge_mass_integrals)."""
+    load = ell * (rmax + GL_C0)
     d2 = d * d
     if ell <= 1.0:
         for rule, rho in _TIERS:
             if load <= rho:
                 return 0.5 * ell * _gl(t1, ell, d2, split, rule)
-    nsub = math.ceil(ell * max((rmax + _GL_C0) / _GL_RHO, 1.0))
+    nsub = math.ceil(ell * max((rmax + GL_C0) / GL_RHO, 1.0))
     h = ell / nsub
     return sum(0.5 * h * _gl(t1 + h * j, h, d2, split, _FULL) for j in range(nsub))
 
 
-_XF = np.polynomial.legendre.leggauss(_GL_P)[0]
-_WF = np.polynomial.legendre.leggauss(_GL_P)[1]
+_XF = np.polynomial.legendre.leggauss(GL_P)[0]
+_WF = np.polynomial.legendre.leggauss(GL_P)[1]
 
 
 def _edge_masses(edges: list, split: bool) -> list[float]:
@@ -107,11 +99,11 @@ def _edge_masses(edges: list, split: bool) -> list[float]:
     nsubs: list[int] = []
     for k, (ell, t1, _t2, d, _nx, _ny, rr) in enumerate(edges):
         rmax = math.sqrt(rr)
-        load = ell * (rmax + _GL_C0)
+        load = ell * (rmax + GL_C0)
         if ell <= 1.0 and load <= _TIERS[-1][1]:
             out[k] = _edge_mass(ell, t1, d, rmax, split)
             continue
-        nsub = math.ceil(ell * max((rmax + _GL_C0) / _GL_RHO, 1.0))
+        nsub = math.ceil(ell * max((rmax + GL_C0) / GL_RHO, 1.0))
         long_k.append(k)
         t1s.append(t1)
         hs.append(ell / nsub)
@@ -143,8 +135,8 @@ class GaussCells:
     def __init__(self, density: GaussianMixture) -> None:
         self._comps = [
             (float(w), mu.tolist(), inv.tolist(), chol.tolist())
-            for w, mu, inv, chol in zip(density.weights, density.means, density._inv,
-                                        density._chol, strict=True)
+            for w, mu, inv, chol in zip(density.weights, density.means, density.whitening,
+                                        density.cholesky, strict=True)
         ]  # fmt: skip
 
     def mass_first(self, poly: list) -> tuple[float, float, float] | None:
@@ -161,7 +153,7 @@ class GaussCells:
             cy = sum(p[1] for p in W) / k
             rad2 = max((px - cx) ** 2 + (py - cy) ** 2 for px, py in W)
             r2 = [px * px + py * py for px, py in W]
-            if 2.0 * math.sqrt(rad2) * (math.sqrt(max(r2)) + 2.0) <= _SMALL_CELL:
+            if 2.0 * math.sqrt(rad2) * (math.sqrt(max(r2)) + 2.0) <= SMALL_CELL:
                 return None
             edges = []
             inside = True
@@ -184,12 +176,12 @@ class GaussCells:
             split = not inside and math.sqrt(seg_min) >= 1.0
             m = f0 = f1 = 0.0
             for _ell, t1, t2, d, nx, ny, _rr in edges:
-                i0 = _INV_SQRT_2PI * math.exp(-0.5 * d * d) * _dphi(t1, t2)
+                i0 = INV_SQRT_2PI * math.exp(-0.5 * d * d) * dphi(t1, t2)
                 f0 -= nx * i0
                 f1 -= ny * i0
             for (_ell, _t1, _t2, d, *_), em in zip(edges, _edge_masses(edges, split), strict=True):
-                m += d * em / (2.0 * _TWO_PI)
-            if not m >= _TINY:
+                m += d * em / (2.0 * TWO_PI)
+            if not m >= TINY:
                 continue  # underflowed: the vectorised kernel reports 0 as well
             # Back from whitened coordinates: ∫ q φ_k = w (μ m + L f).
             mass += wk * m

@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from desim.scenario import Scenario
 from desim.rng import Streams
+from desim.scenario import Scenario
 from desim.vehicles import clamp_list, clamp_to_region
 
 __all__ = ["Knowledge"]

@@ -2,7 +2,7 @@
 
 Each tick a vehicle measures the others (:mod:`desim.knowledge`), computes the centroid
 of its Voronoi cell (projected out of obstacles: its goal p*_i), heads for its goal or
-its protocol waypoint, and plans the -∇η flow to it (:func:`desim.navigation.flow_core`).
+its protocol waypoint, and plans the -∇η flow to it (:func:`desim.flow.flow_core`).
 The plan becomes the vehicle's motion (:class:`desim.vehicles.Plans`) and its length
 S_i is what the sign-test detector reads.
 
@@ -25,10 +25,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from desim.flow import FlowPath, flow_core, region_edges
 from desim.geometry import voronoi_cell
 from desim.motion import plan_horizon
-from desim.navigation import _SMALL as NAV_SMALL
-from desim.navigation import FlowPath, flow_core, project_goal, region_edges
+from desim.navigation import MANY_OBSTACLES, project_goal
 from desim.sensing import SMALL_FLEET, SmallSensing
 
 if TYPE_CHECKING:
@@ -220,7 +220,7 @@ class FloatPlanner(Planner):
         c: np.ndarray | None = None
         rs: list[float] | np.ndarray = rs_list
         tuples: list | None = tuple_list
-        if len(rs_list) > NAV_SMALL:  # the planner's numpy pre-filter takes arrays
+        if len(rs_list) > MANY_OBSTACLES:  # the planner's numpy pre-filter takes arrays
             c, tuples = np.array(cs, dtype=float).reshape(-1, 2), None
             rs = np.array(rs_list, dtype=float)
         self._flow_args[i] = (P[i][0], P[i][1], tx, ty, c, rs, tuples)

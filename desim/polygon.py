@@ -14,6 +14,9 @@ Two flavours of each kernel exist:
 Polygons are counter-clockwise, without a repeated closing vertex. Each vertex carries an
 integer *label* naming the edge that leaves it (a generator index for a bisector edge,
 ``-(e + 1)`` for edge ``e`` of the region), which is how Voronoi neighbours are read off.
+
+One concept; each plain-Python kernel sits next to its batched numpy twin, which the
+tests hold equal.
 """
 
 from __future__ import annotations

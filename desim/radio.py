@@ -1,7 +1,7 @@
 """Each vehicle's radio process: beacons in, and the help protocol's driver.
 
 One SimPy process per vehicle reads its inbox with "a message or the next timer,
-whichever first" (:func:`desim.network.receive`, which cancels the pending get so a
+whichever first" (:func:`desim.channel.receive`, which cancels the pending get so a
 timeout never swallows the next message).  It
 
 * updates the vehicle's knowledge from position :class:`Beacon` s (docs/reading.md 3.6);
@@ -28,8 +28,9 @@ from typing import TYPE_CHECKING, cast
 import numpy as np
 import simpy
 
-from desim.geometry import move_cost_line1, move_cost_line2, neighbours
-from desim.network import Envelope, receive
+from desim.channel import Envelope, receive
+from desim.geometry import neighbours
+from desim.movecost import move_cost_line1, move_cost_line2
 from protocol import machine as _machine
 from protocol import messages as proto
 from protocol.fsm import VARIANTS

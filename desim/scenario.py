@@ -59,13 +59,13 @@ class RegionConfig(_Frozen):
 
     @model_validator(mode="after")
     def _convex(self) -> RegionConfig:
-        from desim.geometry import validate_region
+        from desim.region import validate_region
 
         validate_region(np.asarray(self.vertices, dtype=float))
         return self
 
     def array(self) -> np.ndarray:
-        from desim.geometry import validate_region
+        from desim.region import validate_region
 
         return validate_region(np.asarray(self.vertices, dtype=float))
 
@@ -235,7 +235,7 @@ class Scenario(_Frozen):
 
     @model_validator(mode="after")
     def _consistent(self) -> Scenario:
-        from desim.geometry import validate_points
+        from desim.region import validate_points
 
         n = self.fleet.size
         region = self.region.array()

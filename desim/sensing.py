@@ -23,7 +23,7 @@ import numpy as np
 from desim import polygon as pg
 from desim.density import GaussianMixture, Uniform
 from desim.gauss_cell import GaussCells
-from desim.geometry import _region
+from desim.region import as_region
 
 __all__ = ["SMALL_FLEET", "SmallSensing"]
 
@@ -45,7 +45,7 @@ class SmallSensing:
     """
 
     def __init__(self, region, density, body_radius, obst_c, obst_r, d) -> None:
-        reg = _region(region)
+        reg = as_region(region)
         self._poly = reg.poly
         self._tol = reg.tol
         self._tol2 = reg.tol * reg.tol

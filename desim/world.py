@@ -14,19 +14,19 @@ from typing import TYPE_CHECKING
 import numpy as np
 import simpy
 
-from desim.scenario import Scenario
 from desim.detector import DetectorSample, SignTestDetector
+from desim.flow import FlowPath
 from desim.geometry import Tessellation, tessellate
 from desim.knowledge import Knowledge
 from desim.motion import FleetMotion
-from desim.navigation import FlowPath
 from desim.planning import Planner, make_planner
 from desim.recording import Recorder
 from desim.rng import Streams
+from desim.scenario import Scenario
 from desim.vehicles import Plans
 
 if TYPE_CHECKING:
-    from desim.network import Channel
+    from desim.channel import Channel
     from desim.radio import ProtocolDriver
     from protocol.invariants import Monitor
 
@@ -135,7 +135,7 @@ class World:
         self.monitor: Monitor | None = None  # protocol invariant monitor (attach_radio)
         self.drivers: list[ProtocolDriver] = []  # one per vehicle (attach_radio)
         if network:
-            from desim.network import Channel
+            from desim.channel import Channel
 
             self.channel = Channel(
                 self.env,

@@ -7,11 +7,8 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
 from analysis.metrics import (
-    bootstrap_ci,
     cost_metrics,
     detection_metrics,
     flatten_latencies,
@@ -92,40 +89,6 @@ def test_exact_interval_edge_cases() -> None:
     assert d["false_alarm_rate_hi"] == pytest.approx(-math.log(0.025) / 3.0, rel=1e-9)
     assert d["detected_fraction"] == 1.0 and d["detected_fraction_hi"] == 1.0
     assert d["detected_fraction_lo"] == pytest.approx(0.025 ** (1 / 3), rel=1e-9)
-
-
-def test_bootstrap_is_seeded_and_covers_the_truth() -> None:
-    x = np.random.default_rng(7).standard_normal(400)
-    med = lambda a: np.median(a, axis=1)  # noqa: E731
-    r1 = bootstrap_ci(x, med, np.random.default_rng(3), n_resamples=500)
-    r2 = bootstrap_ci(x, med, np.random.default_rng(3), n_resamples=500)
-    assert r1 == r2
-    est, lo, hi = r1
-    assert lo < est < hi
-    assert 0.1 < hi - lo < 0.45  # asymptotically 2 * 1.96 * 1.2533 / sqrt(400) = 0.25
-    # Coverage of the true median 0 over 200 independent samples of 60: nominal 95%.
-    gen = np.random.default_rng(11)
-    hits = 0
-    for _ in range(200):
-        _, lo, hi = bootstrap_ci(gen.standard_normal(60), med, gen, n_resamples=300)
-        hits += lo <= 0.0 <= hi
-    assert 0.88 <= hits / 200 <= 0.995
-    assert bootstrap_ci(np.array([]), med, np.random.default_rng(0))[0] != 0.0  # NaN
-    with pytest.raises(ValueError, match="rng"):
-        bootstrap_ci(x, med, 3)  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="confidence"):
-        bootstrap_ci(x, med, np.random.default_rng(0), confidence=1.5)
-
-
-@settings(max_examples=40, deadline=None)
-@given(st.lists(st.floats(0, 100, allow_nan=False), min_size=1, max_size=30), st.integers(0, 9))
-def test_bootstrap_interval_brackets_a_quantile(values: list[float], seed: int) -> None:
-    est, lo, hi = bootstrap_ci(
-        np.array(values), lambda a: np.quantile(a, 0.9, axis=1), np.random.default_rng(seed),
-        n_resamples=200,
-    )  # fmt: skip
-    assert min(values) <= lo <= hi <= max(values)
-    assert est == pytest.approx(np.quantile(values, 0.9))
 
 
 def test_flatten_latencies_keeps_never_detected() -> None:

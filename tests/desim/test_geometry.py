@@ -18,6 +18,7 @@ from shapely.geometry import Point, Polygon
 
 from desim import geometry as G
 from desim import polygon as pg
+from desim import region as R
 from desim.density import GaussianMixture, Uniform
 
 FAST = settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -56,7 +57,7 @@ def configs(draw, max_n: int = 30, convex: bool = False):
         region = raw[hull.vertices]
         assume(Polygon(region).area > 0.05)
     else:
-        region = G.UNIT_SQUARE
+        region = R.UNIT_SQUARE
     n = draw(st.integers(1, max_n))
     w = rng.dirichlet(np.ones(len(region)) * 0.7, size=n)
     P = w @ region
@@ -142,7 +143,7 @@ def test_every_path_gives_the_same_cells(path, n, monkeypatch):
 
         monkeypatch.setattr(pg, "voronoi_flat", fail)
     cells = G.voronoi_cells(P)
-    check_cells(P, G.UNIT_SQUARE, None, cells)
+    check_cells(P, R.UNIT_SQUARE, None, cells)
     for c, r in zip(cells, ref, strict=True):
         assert sym_diff(Polygon(c), r) < 1e-12
 
@@ -181,13 +182,13 @@ def test_degenerate_configurations():
     # collinear generators: vertical strips
     P = np.column_stack([np.linspace(0.05, 0.95, 30), np.full(30, 0.5)])
     for cells in (G.voronoi_cells(P), G.voronoi_cells(P[:5])):
-        check_cells(P[: len(cells)], G.UNIT_SQUARE, None, cells)
+        check_cells(P[: len(cells)], R.UNIT_SQUARE, None, cells)
         assert all(np.ptp(c[:, 1]) == pytest.approx(1.0) for c in cells)
     # generators at the corners and on edges
     B = np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0], [0, 0.5], [1, 0.5], [0.5, 1]])
     for extra in (0, 30):
         P = np.vstack([B, np.random.default_rng(2).random((extra, 2)) * 0.8 + 0.1])
-        check_cells(P, G.UNIT_SQUARE, None, G.voronoi_cells(P))
+        check_cells(P, R.UNIT_SQUARE, None, G.voronoi_cells(P))
     # lattice (cocircular quadruples everywhere)
     L = np.stack(np.meshgrid((np.arange(7) + 0.5) / 7, (np.arange(7) + 0.5) / 7), -1).reshape(-1, 2)
     t = G.tessellate(L)
@@ -254,12 +255,12 @@ def power_cells(P: np.ndarray, wts: np.ndarray) -> list[np.ndarray]:
     """Power diagram: {q : |q-p_i|² - w_i <= |q-p_j|² - w_j}, a different partition of Q."""
     out = []
     for i in range(len(P)):
-        c = G.UNIT_SQUARE.copy()
+        c = R.UNIT_SQUARE.copy()
         for j in range(len(P)):
             if j != i:
                 nrm = P[j] - P[i]
                 off = 0.5 * (P[j] @ P[j] - P[i] @ P[i] - wts[j] + wts[i])
-                c = G.clip_halfplane(c, nrm, off)
+                c = pg.clip_halfplane(c, nrm, off)
         out.append(c)
     return out
 
@@ -280,7 +281,7 @@ def test_voronoi_partition_minimises_cost(n, seed, kind):
             other += s - 2 * P[i] @ f + (P[i] @ P[i]) * m
     assert J <= other + 1e-12
     # Discrete form on a grid: nearest assignment beats any reassignment of grid points.
-    q, h = grid(G.UNIT_SQUARE, 80)
+    q, h = grid(R.UNIT_SQUARE, 80)
     w = dens(q) * h
     a = nearest(q, P, np.arange(n))
     b = a.copy()
@@ -290,70 +291,6 @@ def test_voronoi_partition_minimises_cost(n, seed, kind):
     assert cost(a) <= cost(b)
     if np.any(a != b):
         assert cost(a) < cost(b)
-
-
-def test_validate_region():
-    ccw = G.validate_region([[0, 0], [1, 0], [1, 1], [0, 1], [0, 0]])  # closing vertex
-    assert ccw.shape == (4, 2)
-    assert len(G.validate_region([[0, 0], [0.5, 0], [1, 0], [1, 1], [0, 1]])) == 4  # collinear
-    cw = G.validate_region([[0, 0], [0, 1], [1, 1], [1, 0]])  # clockwise in, CCW out
-    assert pg.polygon_area(cw) == pytest.approx(1.0)
-    assert {tuple(v) for v in cw.tolist()} == {(0, 0), (0, 1), (1, 1), (1, 0)}
-    bad = [
-        ([[0, 0, 0], [1, 1, 1], [2, 0, 0]], "region must have shape"),
-        ([[0, 0], [1, 1]], "at least 3 distinct"),
-        ([[0, 0], [1, np.nan], [1, 1]], "region has non-finite"),
-        ([[0, 0], [1, 1], [2, 2]], "region is degenerate"),
-        ([[0, 0], [2, 0], [1, 0.2], [1, 2]], "region is not convex"),
-        ([[0, 0], [1, 1], [1, 0], [0, 1]], "region is (degenerate|not convex)"),  # bow tie
-        ([[0, 0], [0, 0], [1, 1]], "at least 3 distinct"),
-        ([[np.cos(a), np.sin(a)] for a in np.arange(5) * 4 * np.pi / 5], "self-intersecting"),
-    ]
-    for reg, msg in bad:
-        with pytest.raises(ValueError, match=msg):
-            G.validate_region(reg)
-
-
-@pytest.mark.parametrize("n", [3, 50])
-def test_validate_points_errors_name_the_index(n):
-    P = np.random.default_rng(0).random((n, 2)) * 0.8 + 0.1
-    assert np.array_equal(G.validate_points(P), P)
-    for k, val, msg in [
-        (1, [np.nan, 0.5], r"points\[1\] is not finite"),
-        (2, [1.5, 0.5], r"points\[2\] = .* outside the region"),
-        (2, P[0], r"points\[0\] and points\[2\] coincide"),
-    ]:
-        Q = P.copy()
-        Q[k] = val
-        with pytest.raises(ValueError, match=msg):
-            G.validate_points(Q)
-        with pytest.raises(ValueError, match=msg):
-            G.tessellate(Q)
-    with pytest.raises(ValueError, match="shape"):
-        G.voronoi_cells(np.zeros((3, 3)))
-    # coincident points are fine when one of them is inactive
-    Q = P.copy()
-    Q[2] = Q[0]
-    G.voronoi_cells(Q, active=[0, 1])
-    # points on the boundary and within rounding outside are accepted
-    G.validate_points([[1.0 + 1e-13, 0.5], [0.0, 0.0]])
-
-
-def test_active_and_index_errors():
-    P = [[0.1, 0.1], [0.9, 0.9], [0.5, 0.2]]
-    for active, msg in [
-        ([0, 3], "active index 3 out of range"),
-        ([-1], "active index -1 out of range"),
-        ([0, 0], "duplicate index 0"),
-        ([0.5], "integer indices"),
-        (np.array([True, False]), "mask must have shape"),
-    ]:
-        with pytest.raises(ValueError, match=msg):
-            G.voronoi_cells(P, active=active)
-    for i in (3, -1, 1.0, True):
-        with pytest.raises(ValueError, match="i must be an index"):
-            G.voronoi_cell(P, i)
-    assert len(G.voronoi_cells(P, active={0, 2})[2]) > 0  # any iterable of ints
 
 
 def test_tessellation_is_immutable_and_consistent():
@@ -369,35 +306,6 @@ def test_tessellation_is_immutable_and_consistent():
     assert np.allclose(G.cell_centroids(P), t.centroid)
     assert G.coverage_cost(P) == t.total_cost
     assert t.mass.sum() == pytest.approx(1.0)
-
-
-def test_clip_halfplane_against_shapely():
-    rng = np.random.default_rng(6)
-    for _ in range(50):
-        raw = rng.random((8, 2))
-        poly = raw[ConvexHull(raw).vertices]
-        nrm = rng.normal(size=2)
-        off = float(nrm @ rng.random(2))
-        got = G.clip_halfplane(poly, nrm, off)
-        big = 10.0
-        t = np.array([-nrm[1], nrm[0]]) / np.linalg.norm(nrm)
-        base = nrm * off / (nrm @ nrm)
-        u = big * nrm / np.linalg.norm(nrm)
-        half = Polygon([base + big * t, base - big * t, base - big * t - u, base + big * t - u])
-        ref = Polygon(poly).intersection(half)
-        if ref.area < 1e-12:
-            assert got.shape == (0, 2)
-        else:
-            assert pg.polygon_area(got) == pytest.approx(ref.area, rel=1e-12)
-            assert sym_diff(Polygon(got), ref) < 1e-12
-    sq = G.UNIT_SQUARE
-    assert G.clip_halfplane(sq, [1, 0], 2.0).shape == (4, 2)  # untouched
-    assert G.clip_halfplane(sq, [1, 0], 0.0).shape == (0, 2)  # only an edge remains
-    assert G.clip_halfplane(np.zeros((0, 2)), [1, 0], 0.0).shape == (0, 2)
-    with pytest.raises(ValueError, match="normal"):
-        G.clip_halfplane(sq, [0, 0], 1.0)
-    with pytest.raises(ValueError, match="poly"):
-        G.clip_halfplane([[0, 0], [1]], [1, 0], 1.0)
 
 
 def test_project_outside_discs():

@@ -10,12 +10,7 @@ import pytest
 from desim import simulate
 from desim.engine import build_world, no_help_final_cost
 from desim.rng import run_seed_sequence
-from desim.vehicles import (
-    Plans,
-    advance_single_integrator,
-    step_single_integrator,
-    step_unicycle,
-)
+from desim.vehicles import Plans, advance_single_integrator, step_single_integrator
 from scenarios import load
 
 
@@ -45,13 +40,6 @@ def test_advance_equals_repeated_single_steps_bit_for_bit(n: int) -> None:
         assert np.array_equal(pos_a, pos_b)
         assert np.array_equal(plans_a.index, plans_b.index)
         assert np.array_equal(plans_a.active, plans_b.active)
-
-
-def test_vehicles_that_may_not_move_do_not() -> None:
-    pos, plans = _plans(np.random.default_rng(0), 3)
-    before = pos.copy()
-    assert not advance_single_integrator(pos, plans, np.zeros(3, bool), 0.1, 0.01, 10)
-    assert np.array_equal(pos, before)
 
 
 def _observer(env, world, period: float, offset: float):
@@ -131,7 +119,8 @@ def test_plans_cut_at_the_horizon_move_the_fleet_exactly_as_full_plans(name, ove
 
 
 def test_a_cut_plan_has_no_s_i() -> None:
-    from desim.navigation import NavigationConfig, flow_core
+    from desim.flow import flow_core
+    from desim.navigation import NavigationConfig
 
     p = flow_core(0.0, 0.0, 1.0, 0.0, np.array([[0.5, 0.01]]), np.array([0.05]),
                   NavigationConfig(), None, horizon=0.1)  # fmt: skip
@@ -172,31 +161,3 @@ def test_a_vehicle_that_outruns_its_cut_plan_gets_the_full_one() -> None:
         assert cut.rec.events == full.rec.events
         checked += 1
     assert checked >= 2
-
-
-@pytest.mark.parametrize("model", ["single_integrator", "unicycle"])
-def test_a_partial_plan_is_completed_exactly_where_it_would_run_out(model: str) -> None:
-    """Plans level: following a cut plan with ``extend`` is following the full plan, bit
-    for bit, for both models (the unicycle passes the cut's last vertex, which is an
-    intermediate one of the full plan, instead of tracking it as final)."""
-    full = np.cumsum(np.vstack([[0.2, 0.2], np.tile([[0.03, 0.01], [0.01, 0.03]], (4, 1))]), 0)
-    full.flags.writeable = False
-    runs = []
-    for cut in (None, 3):
-        plans = Plans(1)
-        if cut is None:
-            plans.set(0, full)
-        else:
-            plans.set(0, full[:cut], partial=True)
-            plans.extend = lambda i: full
-        pos, heading = full[:1].copy(), np.array([0.3])
-        moving = np.ones(1, bool)
-        for _ in range(300):
-            if model == "unicycle":
-                step_unicycle(pos, heading, plans, moving, 0.1, 2.0, 0.01, 0.01)
-            else:
-                advance_single_integrator(pos, plans, moving, 0.1, 0.01, 1)
-        runs.append((pos.copy(), heading.copy(), int(plans.index[0]), plans.paths[0]))
-    (pa, ha, ia, _), (pb, hb, ib, fb) = runs
-    assert np.array_equal(pa, pb) and np.array_equal(ha, hb) and ia == ib
-    assert fb is full and ia >= 3  # it did get past the cut, on the full plan

@@ -15,6 +15,8 @@ from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from desim import geometry as G
+from desim import movecost as M
+from desim import region as R
 from desim.density import GaussianMixture
 from desim.polygon import convex_intersection, polygon_area
 
@@ -54,13 +56,13 @@ def moved(P: np.ndarray, i: int, target: np.ndarray) -> np.ndarray:
 def test_a_exact_scope_is_the_cost_difference(mv, kind):
     P, i, target = mv
     dens = None if kind == "uniform" else GAUSS
-    t = G.move_cost_terms(P, G.UNIT_SQUARE, dens, i, target)
+    t = M.move_cost_terms(P, R.UNIT_SQUARE, dens, i, target)
     dJ = G.coverage_cost(moved(P, i, target), density=dens) - G.coverage_cost(P, density=dens)
     assert t.delta == pytest.approx(dJ, abs=1e-13 if dens is None else 1e-11)
     assert t.move == (t.line1 < t.line2) and t.helper == i
     # the two public single-line functions agree with the pair (known = all)
-    assert G.move_cost_line1(P, G.UNIT_SQUARE, dens, i, target) == t.line1
-    assert G.move_cost_line2(P, G.UNIT_SQUARE, dens, i, target) == t.line2
+    assert M.move_cost_line1(P, R.UNIT_SQUARE, dens, i, target) == t.line1
+    assert M.move_cost_line2(P, R.UNIT_SQUARE, dens, i, target) == t.line2
     # j owns the target among I \ {i}
     others = np.array([k for k in range(len(P)) if k != i])
     assert t.j == others[np.argmin(((P[others] - target) ** 2).sum(1))]
@@ -92,7 +94,7 @@ def test_lines_match_their_definition_on_a_grid():
         i, target = 0, rng.random(2)
         nb = G.neighbours(P)
         for scope in ("exact", "local"):
-            t = G.move_cost_terms(P, G.UNIT_SQUARE, None, i, target, scope=scope)
+            t = M.move_cost_terms(P, R.UNIT_SQUARE, None, i, target, scope=scope)
             K1 = range(n) if scope == "exact" else sorted({i, t.j, *nb[t.j]})
             K2 = range(n) if scope == "exact" else sorted({i, t.j, *nb[i]})
             assert t.line1 == pytest.approx(brute_lines(P, i, target, K1)[0], abs=5e-5)
@@ -105,33 +107,33 @@ def test_local_scope_uses_the_neighbour_sets_of_the_brief():
     for _ in range(10):
         P = rng.random((9, 2))
         i, target = 4, rng.random(2)
-        t = G.move_cost_terms(P, G.UNIT_SQUARE, GAUSS, i, target, scope="local")
+        t = M.move_cost_terms(P, R.UNIT_SQUARE, GAUSS, i, target, scope="local")
         nb = G.neighbours(P)
         K1 = sorted({i, t.j, *nb[t.j]})
         K2 = sorted({i, t.j, *nb[i]})
-        assert t.line1 == G.move_cost_line1(P, G.UNIT_SQUARE, GAUSS, i, target, known=K1)
-        assert t.line2 == G.move_cost_line2(P, G.UNIT_SQUARE, GAUSS, i, target, known=K2)
+        assert t.line1 == M.move_cost_line1(P, R.UNIT_SQUARE, GAUSS, i, target, known=K1)
+        assert t.line2 == M.move_cost_line2(P, R.UNIT_SQUARE, GAUSS, i, target, known=K2)
 
 
 def test_degenerate_moves():
     P = np.array([[0.2, 0.2], [0.8, 0.3], [0.5, 0.9]])
-    t = G.move_cost_terms(P, G.UNIT_SQUARE, None, 1, P[1])  # stay put
+    t = M.move_cost_terms(P, R.UNIT_SQUARE, None, 1, P[1])  # stay put
     assert t.delta == 0.0 and not t.move
     # a lone agent: J(P') - J(P) over the whole square, no requester
-    t = G.move_cost_terms(P[:1], G.UNIT_SQUARE, None, 0, [0.5, 0.5])
+    t = M.move_cost_terms(P[:1], R.UNIT_SQUARE, None, 0, [0.5, 0.5])
     assert t.j == -1
     assert t.line1 == pytest.approx(1 / 6) and t.delta == pytest.approx(
         1 / 6 - G.coverage_cost(P[:1])
     )
     with pytest.raises(ValueError, match=r"local.*another active agent"):
-        G.move_cost_terms(P[:1], G.UNIT_SQUARE, None, 0, [0.5, 0.5], scope="local")
+        M.move_cost_terms(P[:1], R.UNIT_SQUARE, None, 0, [0.5, 0.5], scope="local")
     # inactive agents do not count
-    t = G.move_cost_terms(P, G.UNIT_SQUARE, None, 0, [0.5, 0.5], active=[0, 2])
+    t = M.move_cost_terms(P, R.UNIT_SQUARE, None, 0, [0.5, 0.5], active=[0, 2])
     dJ = G.coverage_cost([[0.5, 0.5], P[2]]) - G.coverage_cost(P[[0, 2]])
     assert t.j == 2 and t.delta == pytest.approx(dJ, abs=1e-14)
     # target on the region boundary or a corner
     for tgt in ([1.0, 0.5], [0.0, 1.0]):
-        t = G.move_cost_terms(P, G.UNIT_SQUARE, None, 0, tgt)
+        t = M.move_cost_terms(P, R.UNIT_SQUARE, None, 0, tgt)
         assert t.delta == pytest.approx(
             G.coverage_cost(moved(P, 0, np.array(tgt))) - G.coverage_cost(P)
         )
@@ -143,31 +145,31 @@ def test_target_on_another_vehicle_is_exact_and_never_accepted():
     sweeps: a re-request can name a p* that a helper already holds)."""
     P = np.array([[0.2, 0.2], [0.7, 0.3], [0.5, 0.8], [0.3, 0.6]])
     for scope in ("exact", "local"):
-        t = G.move_cost_terms(P, G.UNIT_SQUARE, None, 1, P[2], scope=scope)
+        t = M.move_cost_terms(P, R.UNIT_SQUARE, None, 1, P[2], scope=scope)
         assert t.line1 == 0.0
         assert t.line1 - t.line2 > 0
-    exact = G.move_cost_terms(P, G.UNIT_SQUARE, None, 1, P[2], scope="exact")
+    exact = M.move_cost_terms(P, R.UNIT_SQUARE, None, 1, P[2], scope="exact")
     gap = G.coverage_cost(np.delete(P, 1, axis=0)) - G.coverage_cost(P)
     assert exact.line1 - exact.line2 == pytest.approx(gap, abs=1e-12)
 
 
 def test_bad_arguments():
     P = np.array([[0.2, 0.2], [0.8, 0.3], [0.5, 0.9]])
-    sq = G.UNIT_SQUARE
+    sq = R.UNIT_SQUARE
     with pytest.raises(ValueError, match="scope must be 'exact' or 'local', got 'near'"):
-        G.move_cost_terms(P, sq, None, 0, [0.5, 0.5], scope="near")
+        M.move_cost_terms(P, sq, None, 0, [0.5, 0.5], scope="near")
     with pytest.raises(ValueError, match=r"i must be an index in \[0, 3\), got 3"):
-        G.move_cost_terms(P, sq, None, 3, [0.5, 0.5])
+        M.move_cost_terms(P, sq, None, 3, [0.5, 0.5])
     with pytest.raises(ValueError, match=r"target .* outside the region"):
-        G.move_cost_line1(P, sq, None, 0, [1.5, 0.5])
+        M.move_cost_line1(P, sq, None, 0, [1.5, 0.5])
     with pytest.raises(ValueError, match="target must be a finite point"):
-        G.move_cost_line2(P, sq, None, 0, [np.nan, 0.5])
+        M.move_cost_line2(P, sq, None, 0, [np.nan, 0.5])
     with pytest.raises(ValueError, match="known must contain the helper i = 0"):
-        G.move_cost_line1(P, sq, None, 0, [0.5, 0.5], known=[1, 2])
+        M.move_cost_line1(P, sq, None, 0, [0.5, 0.5], known=[1, 2])
     with pytest.raises(ValueError, match="active index 7 out of range"):
-        G.move_cost_line2(P, sq, None, 0, [0.5, 0.5], known=[0, 7])
+        M.move_cost_line2(P, sq, None, 0, [0.5, 0.5], known=[0, 7])
     with pytest.raises(ValueError, match="density must be"):
-        G.move_cost_terms(P, sq, "gauss", 0, [0.5, 0.5])
+        M.move_cost_terms(P, sq, "gauss", 0, [0.5, 0.5])
 
 
 # ------------------------------------------------------------------------ claim (b)
@@ -184,8 +186,8 @@ def test_b_counterexample_local_accepts_a_worse_position():
     """
     P, i, target = B_P, B_I, B_TARGET
     dJ = G.coverage_cost(moved(P, i, target)) - G.coverage_cost(P)
-    exact = G.move_cost_terms(P, G.UNIT_SQUARE, None, i, target)
-    local = G.move_cost_terms(P, G.UNIT_SQUARE, None, i, target, scope="local")
+    exact = M.move_cost_terms(P, R.UNIT_SQUARE, None, i, target)
+    local = M.move_cost_terms(P, R.UNIT_SQUARE, None, i, target, scope="local")
     assert (
         local.j == 0 and 3 not in G.neighbours(P)[0] and 3 in G.neighbours(moved(P, i, target))[i]
     )
@@ -214,8 +216,8 @@ def test_b_counterexample_local_accepts_a_worse_position():
 @example((B_P, B_I, B_TARGET))
 def test_b_local_delta_never_below_exact(mv):
     P, i, target = mv
-    exact = G.move_cost_terms(P, G.UNIT_SQUARE, None, i, target)
-    local = G.move_cost_terms(P, G.UNIT_SQUARE, None, i, target, scope="local")
+    exact = M.move_cost_terms(P, R.UNIT_SQUARE, None, i, target)
+    local = M.move_cost_terms(P, R.UNIT_SQUARE, None, i, target, scope="local")
     assert local.delta >= exact.delta - 1e-12
 
 
@@ -245,7 +247,7 @@ def line1_with_requester_at(P, i, j, pj):
     target = G.cell_centroids(P, active=others)[j]
     Q = P.copy()
     Q[j] = pj
-    return G.move_cost_line1(Q, G.UNIT_SQUARE, None, i, target)
+    return M.move_cost_line1(Q, R.UNIT_SQUARE, None, i, target)
 
 
 def test_d_counterexample_line1_smaller_off_centroid():
