@@ -1,6 +1,6 @@
 """The checker's breadth-first search compiled with numba: the same model, on int tables.
 
-:class:`protocol.checker.Explorer` defines the model in Python (one successor function,
+:class:`protocol.explorer.Explorer` defines the model in Python (one successor function,
 one global-state layout, the reductions).  Its local machines are few (hundreds to a few
 thousand local states, a few hundred in-flight items): :func:`tabulate` computes every
 local step they can take, the dead-message table, the renamings and the facts the
@@ -16,6 +16,10 @@ The state properties are evaluated here on per-local-state facts that mirror
 :mod:`protocol.properties` (headings, who a vehicle counts as assigned, unarmed timers);
 (orphan's "in flight" clause uses :func:`protocol.properties.acts` itself, tabulated);
 the tests check that both give the same counts on every configuration they explore.
+
+One file on purpose: it is the compiled twin of :class:`protocol.explorer.Explorer` and
+:mod:`protocol.checker`'s Python search, held equal by a test, and its numba functions
+are compiled and cached together.
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ from protocol.properties import CHECKED
 from protocol.properties import acts as _acts
 
 if TYPE_CHECKING:
-    from protocol.checker import Explorer
+    from protocol.explorer import Explorer
 
 __all__ = ["Tables", "bfs", "tabulate"]
 

@@ -16,6 +16,9 @@ objects behind them:
   the item in flight also holds once the item has been delivered, which changes
   nothing) and it collapses the states that differ only in stale messages,
 - renamings of vehicle ids (states, items), for the symmetry reduction.
+
+One concept (the checker's local half); its interning, memoised steps, dead-message
+rules and renamings share one state store.
 """
 
 from __future__ import annotations

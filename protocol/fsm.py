@@ -35,6 +35,11 @@ Two variants live side by side:
   stops; a helper answers a ``Confirm`` of an episode it no longer serves with a
   release.  A request names the
   requester's own centroid, never a waypoint (:func:`protocol.machine.fault_point`).
+
+One file on purpose (as h11's ``_state.py``): the three variants' tables are data side
+by side, so a row of ``paper`` can be compared with the same row of ``hardened`` and
+``robust`` without leaving the page; the diagram and ``docs/protocol.md`` are drawn from
+it.
 """
 
 from __future__ import annotations

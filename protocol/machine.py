@@ -9,6 +9,9 @@ actions), and follows ``auto`` rows through transient states, reporting every
 
 Guards and effects are small named functions below; the tables only name them.
 The ``paper`` guards never read an episode id: the seed has none.
+
+One file on purpose: the step and every guard and effect the tables of
+:mod:`protocol.fsm` name, so each name in a table cell finds its function here.
 """
 
 from __future__ import annotations

@@ -48,6 +48,9 @@ The definitions (also in ``docs/protocol.md``, section "Properties"):
     a vehicle stayed in a waiting state longer than its timeout plus a margin;
 ``deadlock`` (checker)
     nothing can happen (no message in flight, no timer armed) but a machine waits.
+
+One concept: the registry and the functions it names are kept together so the monitor
+and the checker cannot evaluate different definitions.
 """
 
 from __future__ import annotations

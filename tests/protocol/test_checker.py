@@ -6,9 +6,10 @@ from __future__ import annotations
 import pytest
 
 from protocol._space import Model
-from protocol.checker import CHECKED, Explorer, _search_compiled, explore, replay
+from protocol.checker import CHECKED, _search_compiled, explore, replay
 from protocol.config import ProtocolConfig
 from protocol.counterexample import EXIT_INCOMPLETE, TraceStep
+from protocol.explorer import Explorer
 from protocol.fsm import VARIANTS, go
 from protocol.messages import Offer, Request
 
