@@ -40,15 +40,9 @@ import pandas as pd
 from desim import simulate
 from desim.rng import run_seed_sequence
 from scenarios.loader import load_dict
+from scenarios.plan import auto_chunk_size, estimate_run_seconds, make_plan
 from scenarios.runner import run_sweep
-from scenarios.sweep import (
-    auto_chunk_size,
-    build_scenario,
-    estimate_run_seconds,
-    load_spec,
-    make_plan,
-    read_spec,
-)
+from scenarios.sweep import build_scenario, load_spec, read_spec
 
 
 def dataset_bytes(out: Path) -> int:

@@ -22,7 +22,8 @@ import pyarrow as pa
 
 from desim.network import FINAL_FATES
 from scenarios.dataset import TABLES, encode_table
-from scenarios.sweep import PlannedRun, build_scenario
+from scenarios.plan import PlannedRun
+from scenarios.sweep import build_scenario
 
 __all__ = [
     "RUN_COLUMNS",

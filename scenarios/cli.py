@@ -3,6 +3,9 @@
 Exit status: 0 success; 1 a check found violations or a replay diverged; 2 bad input
 (a one-line message on stderr naming the field and the value; nothing written); 3 an
 exhaustive check stopped by ``--max-states`` before it saw every state (incomplete).
+
+One file: the argument parser and a thin body per subcommand (the work is in the modules
+they call).
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ class BadInput(Exception):
 
 
 #: protocol.fsm.VARIANTS by name, spelt out: importing protocol would slow every command
-#: down (tests/scenarios/test_cli_variants.py keeps the two equal).
+#: down (tests/scenarios/test_cli.py keeps the two equal).
 VARIANT_NAMES = ("paper", "hardened", "robust")
 
 
@@ -165,7 +168,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def cmd_shrink(args: argparse.Namespace) -> int:
     from scenarios.loader import ScenarioError
-    from scenarios.shrink import scenario_toml, shrink, write_regression_test
+    from scenarios.regression import scenario_toml, write_regression_test
+    from scenarios.shrink import shrink
 
     try:
         result = shrink(args.dir, args.run_id, prop=args.property, max_simulations=args.max_runs)

@@ -26,10 +26,10 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 
-from desim.scenario import Scenario
 from desim.engine import RunResult, simulate
 from desim.recording import EVENT_COLUMNS, event_lines
 from desim.rng import run_seed_sequence
+from desim.scenario import Scenario
 from scenarios.loader import ScenarioError, load_dict
 from scenarios.sweep import build_scenario
 

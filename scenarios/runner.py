@@ -18,6 +18,9 @@ Engines (:mod:`scenarios.engines`): ``workers=0`` runs in this process (debuggin
 ``workers=N`` uses N spawned processes, ``scheduler="tcp://host:port"`` an existing Dask
 cluster (its workers must import this same code), ``dask_local=N`` a loopback
 ``distributed.LocalCluster``.  What a worker does with one chunk: :mod:`scenarios.chunks`.
+
+One concept (resume and drive a dataset); the checks that make a resume safe are kept
+next to the writes they guard.
 """
 
 from __future__ import annotations
@@ -48,7 +51,8 @@ from scenarios.dataset import (
     write_shard_bytes,
 )
 from scenarios.engines import Engine, InlineEngine, make_engine
-from scenarios.sweep import Plan, SweepError, SweepSpec, load_spec, make_plan
+from scenarios.plan import Plan, make_plan
+from scenarios.sweep import SweepError, SweepSpec, load_spec
 
 __all__ = ["SweepFailed", "SweepInterrupted", "SweepReport", "run_sweep"]
 

@@ -1,14 +1,12 @@
-"""Scenario loading and validation: one-line errors naming field and value, exit 2."""
+"""Scenario loading and validation: one-line errors naming field and value (exit 2 of
+the CLI on them: tests/scenarios/test_cli.py)."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 
-from scenarios.cli import main
 from scenarios.loader import ScenarioError, apply_overrides, builtin_names, load, parse_value
 
 BASE = """
@@ -85,25 +83,3 @@ def test_apply_overrides_creates_tables() -> None:
     d: dict = {"a": {"x": 0}}
     assert apply_overrides(d, ["a.b.c=1"], "x") == {"a": {"x": 0, "b": {"c": 1}}}
     assert d == {"a": {"x": 0}}  # the input is not changed (only the path is copied)
-
-
-def test_cli_bad_input_exits_2_and_writes_nothing(tmp_path: Path, capsys) -> None:
-    out = tmp_path / "out"
-    code = main(["run", "paper-fig1", "--out", str(out), "--set", "timing.motion_step=-1"])
-    assert code == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and "timing.motion_step" in err
-    assert not out.exists()
-    code = main(["run", str(tmp_path / "missing.toml"), "--out", str(out)])
-    assert code == 2 and not out.exists()
-
-
-def test_cli_bad_flag_exits_2() -> None:
-    proc = subprocess.run(
-        [sys.executable, "-m", "scenarios.cli", "run", "paper-fig1", "--seed", "-3"],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    assert proc.returncode == 2
-    assert "--seed" in proc.stderr

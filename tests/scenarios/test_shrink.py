@@ -13,14 +13,13 @@ from hypothesis import strategies as st
 
 from scenarios.cli import main
 from scenarios.loader import load_dict
+from scenarios.regression import scenario_toml, write_regression_test
 from scenarios.shrink import (
     ShrinkError,
     Size,
     _ddmin,
-    scenario_toml,
     shrink_scenario,
     violates,
-    write_regression_test,
 )
 
 PROP = "double_assignment_across_episodes"

@@ -10,13 +10,11 @@ from collections import defaultdict
 import numpy as np
 import pytest
 
-from scenarios.sweep import (
-    _FAULT_FRACTION_STREAM,
-    SweepError,
-    _swarm_rng,
-    load_spec,
-    make_plan,
-)
+from scenarios.plan import make_plan
+from scenarios.swarm import _FAULT_FRACTION_STREAM, _swarm_rng
+from scenarios.sweep import SweepError, load_spec
+
+from .helpers import SPEC as TINY_SPEC
 
 #: ``make_plan(load_spec(name)).digest()`` of built-in sweeps, measured before the
 #: options existed: options left off must draw nothing and change no plan.
@@ -238,3 +236,26 @@ def test_bad_options_are_one_line_errors_naming_the_field(swarm: dict, needle: s
         load_spec({**SPEC, "swarm": {**SPEC["swarm"], **swarm}})
     text = str(err.value)
     assert "\n" not in text and needle in text, text
+
+
+def test_swarm_draws_features_from_each_runs_stream() -> None:
+    spec = {**TINY_SPEC, "factors": {}, "replications": 200}
+    spec["swarm"] = {"p": 0.5, "max_faults": 3}
+    plan = make_plan(load_spec(spec)[0])
+    on = [set(filter(None, r.swarm.split(","))) for r in plan.runs]
+    assert len({frozenset(s) for s in on}) > 20  # many combinations
+    share = np.mean([len(s) for s in on]) / 7
+    assert 0.4 < share < 0.6
+    for run, feats in zip(plan.runs, on, strict=True):
+        p = json.loads(run.params)
+        assert ("faults" in p) == ("faults" in feats)
+        for f in p.get("faults", []):
+            assert 0 <= f["vehicle"] < 3 and 0 <= f["start"] <= 1.5
+            assert 1 <= len(p["faults"]) <= 3
+        if "partition" in feats:
+            (part,) = p["network.partitions"]
+            assert 0 < len(part["groups"][0]) < 3
+    off = make_plan(load_spec({**spec, "swarm": {"p": 0.0}})[0])
+    assert all(r.swarm == "" and r.params == "{}" for r in off.runs)
+    full = make_plan(load_spec({**spec, "swarm": {"p": 1.0}})[0])
+    assert all(len(r.swarm.split(",")) == 7 for r in full.runs)
