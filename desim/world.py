@@ -115,7 +115,7 @@ class World:
         self.plans = Plans(n, rest=scenario.navigation.goal_tolerance)
         # Motion is stepped on demand (desim.motion), whenever the world is looked at.
         self.motion = FleetMotion(scenario, pos, heading, self.plans, self.normals, self.offsets)
-        self._tess: tuple[int, Tessellation] | None = None
+        self._tess: tuple[tuple[int, bytes], Tessellation] | None = None
         rec = scenario.recording
         self.rec = Recorder(
             run_id=run_id, record_timeseries=rec.timeseries, record_detector=rec.detector
@@ -203,9 +203,12 @@ class World:
     def tessellation(self) -> Tessellation:
         """Cells, centroids and costs of the true positions of live vehicles (cached)."""
         self.sync()
-        if self._tess is None or self._tess[0] != self.version:
+        # Keyed by the live set too: a vehicle that dies while nothing moves (a settled
+        # fleet) must lose its cell at once, not when something next moves.
+        key = (self.version, self.alive.tobytes())
+        if self._tess is None or self._tess[0] != key:
             active = np.flatnonzero(self.alive)
-            self._tess = (self.version, tessellate(self.pos, self.region, self.density, active))
+            self._tess = (key, tessellate(self.pos, self.region, self.density, active))
         return self._tess[1]
 
     # ------------------------------------------------------------------ sensing
