@@ -1,7 +1,7 @@
 """Vehicle dynamics: single integrator and unicycle tracking piecewise-linear plans.
 
 Seed Section VI: the planner produces a piecewise-linear approximation of the -∇η flow
-(the path of :func:`desim.navigation.flow_path`), and a low-level controller follows it.
+(the path of :func:`desim.flow.flow_path`), and a low-level controller follows it.
 Two models:
 
 * ``single_integrator``: ṗ = u, ||u|| <= v_max, u points at the plan's next vertex; the
@@ -32,6 +32,7 @@ __all__ = [
     "advance_single_integrator",
     "clamp_list",
     "clamp_to_region",
+    "nearest_in_region",
     "step_single_integrator",
     "step_unicycle",
 ]
@@ -248,10 +249,12 @@ def step_unicycle(
 def clamp_to_region(pos: np.ndarray, normals: np.ndarray, offsets: np.ndarray) -> None:
     """Project points outside a convex region back onto it (in place).
 
-    The region is ``{q : normals @ q <= offsets}`` (m half-planes).  Vehicles never leave Q
-    (docs/reading.md 3.2); the planner keeps plans inside, this only removes numerical overshoot,
-    by repeated projection on violated half-planes (exact for one violated edge, and a
-    few passes converge at corners).
+    The region is ``{q : normals @ q <= offsets}`` (m half-planes, in boundary order).
+    Vehicles never leave Q (docs/reading.md 3.2); the planner keeps plans inside, this only
+    removes numerical overshoot: up to 4 passes of projection on the violated half-planes
+    (exact for one violated edge and at right-angled corners), then, for a point still
+    outside (an acute corner, where the passes converge only geometrically), its exact
+    nearest point of Q (:func:`nearest_in_region`).
     """
     for _ in range(4):
         viol = pos @ normals.T - offsets  # (n, m)
@@ -263,6 +266,14 @@ def clamp_to_region(pos: np.ndarray, normals: np.ndarray, offsets: np.ndarray) -
             excess = normals[c] @ pos[r] - offsets[c]
             if excess > 0:
                 pos[r] -= excess * normals[c]
+    out = np.flatnonzero((pos @ normals.T - offsets > 0).any(axis=1))
+    if len(out):
+        hp = list(
+            zip(normals[:, 0].tolist(), normals[:, 1].tolist(), offsets.tolist(), strict=True)
+        )
+        for r in out.tolist():
+            x, y = pos[r].tolist()
+            pos[r] = nearest_in_region(x, y, hp)
 
 
 def clamp_list(P: list, halfplanes: list) -> None:
@@ -285,3 +296,41 @@ def clamp_list(P: list, halfplanes: list) -> None:
             excess = nx * x + ny * y - off
             if excess > 0:
                 P[r] = [x - excess * nx, y - excess * ny]
+    for r, (x, y) in enumerate(P):
+        if any(nx * x + ny * y - off > 0 for nx, ny, off in halfplanes):
+            P[r] = list(nearest_in_region(x, y, halfplanes))
+
+
+def nearest_in_region(x: float, y: float, halfplanes: list) -> tuple[float, float]:
+    """The point of the convex region ``{q : n_k · q <= o_k}`` nearest to ``(x, y)``.
+
+    ``halfplanes`` lists ``(nx, ny, offset)`` in boundary order (unit normals).  The
+    nearest point of a convex polygon is the projection on one edge's line, if that lies
+    in the region, or a vertex (the meeting point of two consecutive edge lines); the
+    result is moved onto the region's side of every half-plane it misses by rounding.
+    """
+    if all(nx * x + ny * y - off <= 0 for nx, ny, off in halfplanes):
+        return x, y  # inside (as this arithmetic rounds): its own nearest point
+    m = len(halfplanes)
+    best, bx, by = math.inf, x, y
+    tol = 1e-12 * (1.0 + max(abs(o) for _, _, o in halfplanes))
+    for k, (nx, ny, off) in enumerate(halfplanes):
+        e = nx * x + ny * y - off
+        if e > 0:  # projection on edge k's line, kept if inside the other half-planes
+            px, py = x - e * nx, y - e * ny
+            if all(ax * px + ay * py - ao <= tol for ax, ay, ao in halfplanes):
+                d = e * e
+                if d < best:
+                    best, bx, by = d, px, py
+        ax, ay, ao = halfplanes[(k + 1) % m]
+        det = nx * ay - ny * ax
+        if det != 0.0:  # vertex where edges k and k + 1 meet
+            vx, vy = (off * ay - ny * ao) / det, (nx * ao - off * ax) / det
+            d = (vx - x) ** 2 + (vy - y) ** 2
+            if d < best:
+                best, bx, by = d, vx, vy
+    for nx, ny, off in halfplanes:  # rounding of the vertex solve: onto Q's side
+        e = nx * bx + ny * by - off
+        if e > 0:
+            bx, by = bx - e * nx, by - e * ny
+    return bx, by
