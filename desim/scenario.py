@@ -249,9 +249,8 @@ class Scenario(_Frozen):
                 gap = np.hypot(*(pts - np.asarray(ob.center)).T) - ob.radius - self.fleet.radius
                 if np.any(gap <= 0):
                     bad = int(np.argmax(gap <= 0))
-                    raise ValueError(
-                        f"fleet.positions[{bad}]={tuple(pts[bad])} is inside obstacles[{k}]"
-                    )
+                    at = tuple(pts[bad].tolist())
+                    raise ValueError(f"fleet.positions[{bad}]={at} is inside obstacles[{k}]")
         for k, f in enumerate(self.faults):
             if f.vehicle >= n:
                 raise ValueError(f"faults[{k}].vehicle={f.vehicle} but the fleet has {n} vehicles")
