@@ -32,6 +32,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from scipy.stats import binom
 
 __all__ = [
+    "MAX_WINDOW",
     "DetectorConfig",
     "DetectorSample",
     "SignTestDetector",
@@ -40,18 +41,29 @@ __all__ = [
 ]
 
 
+#: Largest window N.  Each vehicle keeps an (N + 1)-entry p-value table and an N-entry
+#: ring (MAX_FLEET x 10^4 floats: 80 MB); p >= 2^-N underflows to 0 beyond N ~ 1074
+#: already, and 10^4 samples at the seed's 0.2 s period are 33 minutes of run.
+MAX_WINDOW = 10_000
+
+
 class DetectorConfig(BaseModel):
     """Parameters of the sign-test detector (seed Section V; defaults from Section VI)."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    window: int = Field(20, ge=1, description="N: number of consecutive pairs tested")
-    alpha: float = Field(0.05, gt=0, lt=1, description="significance level α")
-    deadband: float = Field(0.0, ge=0, allow_inf_nan=False, description="dead-band δ")
-    threshold: float = Field(
-        0.05, ge=0, allow_inf_nan=False, description="no fault while distance <= threshold"
+    window: int = Field(
+        20, strict=True, ge=1, le=MAX_WINDOW, description="N: number of consecutive pairs tested"
     )
-    period: float = Field(0.5, gt=0, allow_inf_nan=False, description="sampling period, s")
+    alpha: float = Field(0.05, strict=True, gt=0, lt=1, description="significance level α")
+    deadband: float = Field(0.0, strict=True, ge=0, allow_inf_nan=False, description="dead-band δ")
+    threshold: float = Field(
+        0.05, strict=True, ge=0, allow_inf_nan=False,
+        description="no fault while distance <= threshold",
+    )  # fmt: skip
+    period: float = Field(
+        0.5, strict=True, gt=0, allow_inf_nan=False, description="sampling period, s"
+    )
     distance: Literal["path", "euclidean"] = "path"
 
 

@@ -20,7 +20,16 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-__all__ = ["LatencyConfig", "latency_sampler", "sample_latency"]
+__all__ = ["MAX_DELAY", "MAX_SIGMA", "LatencyConfig", "latency_sampler", "sample_latency"]
+
+#: Largest ``base``, ``jitter`` and ``mean`` (s): about 11.6 days, far beyond any run's
+#: duration (a message slower than the run simply stays ``in_flight``), and small enough
+#: that ``mean * exp(sigma * z)`` below stays a float.
+MAX_DELAY = 1e6
+#: Largest lognormal shape: the channel maps a standard normal ``z`` through
+#: ``math.exp(sigma * z)``, which raises OverflowError above 709; at sigma <= 10 that
+#: needs z > 70 (never drawn), and a delay stays under 1e6 * e^90 s.
+MAX_SIGMA = 10.0
 
 LatencyKind = Literal["constant_jitter", "uniform", "exponential", "lognormal"]
 
@@ -55,10 +64,10 @@ class LatencyConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     kind: LatencyKind = "constant_jitter"
-    base: float = Field(0.01, ge=0)
-    jitter: float = Field(0.002, ge=0)
-    mean: float = Field(0.01, gt=0)
-    sigma: float = Field(0.5, ge=0)
+    base: float = Field(0.01, strict=True, ge=0, le=MAX_DELAY)
+    jitter: float = Field(0.002, strict=True, ge=0, le=MAX_DELAY)
+    mean: float = Field(0.01, strict=True, gt=0, le=MAX_DELAY)
+    sigma: float = Field(0.5, strict=True, ge=0, le=MAX_SIGMA)
 
     @model_validator(mode="after")
     def _non_negative_delays(self) -> LatencyConfig:

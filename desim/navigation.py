@@ -29,6 +29,9 @@ from pydantic import BaseModel, ConfigDict, Field
 
 __all__ = [
     "MANY_OBSTACLES",
+    "MAX_FLOW_STEPS",
+    "MAX_K",
+    "MIN_K",
     "NavigationConfig",
     "check_obstacles",
     "check_point",
@@ -45,16 +48,33 @@ MANY_OBSTACLES = 8  # above this many obstacles, a numpy pre-filter picks the ne
 _CRIT_EPS2 = 1e-24  # ||G||² below this fraction of its parts' scale: a critical point
 
 
+#: Bounds of the shape parameter k.  The flow evaluates γ^k and, with many obstacles,
+#: (η^k / (1 - η^k))^(1/2k) in Python floats, which raise OverflowError outside the
+#: floats: γ <= diam(Q)² <= 1e13 (desim.scenario.MAX_COORDINATE) keeps γ^k finite up to
+#: k = 20, and k >= 1 (Koditschek-Rimon navigation functions, docs/reading.md 3.2) keeps
+#: the 1/2k power of a ratio up to 1e12 finite.  The seed's value is 2.
+MIN_K, MAX_K = 1.0, 20.0
+#: Largest ``max_steps``: a plan costs up to 2 max_steps + 64 field evaluations (a few µs
+#: each), so 10^6 steps (the resolution of the accuracy benchmark) is a second per plan.
+MAX_FLOW_STEPS = 1_000_000
+
+
 class NavigationConfig(BaseModel):
-    """Parameters of the navigation function (docs/reading.md 3.2) and of its flow integration."""
+    """Parameters of the navigation function (docs/reading.md 3.2) and of its flow integration.
+
+    The lengths ``d``, ``step`` and ``goal_tolerance`` are bounded relative to the
+    region's diameter by :class:`desim.scenario.Scenario`, which knows the region.
+    """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    k: float = Field(2.0, gt=0, allow_inf_nan=False, description="shape parameter k")
-    d: float = Field(0.15, gt=0, allow_inf_nan=False, description="obstacle range d")
-    step: float = Field(0.01, gt=0, allow_inf_nan=False, description="max flow step")
-    goal_tolerance: float = Field(1e-3, gt=0, allow_inf_nan=False)
-    max_steps: int = Field(2000, ge=1)
+    k: float = Field(
+        2.0, strict=True, ge=MIN_K, le=MAX_K, allow_inf_nan=False, description="shape parameter k"
+    )
+    d: float = Field(0.15, strict=True, gt=0, allow_inf_nan=False, description="obstacle range d")
+    step: float = Field(0.01, strict=True, gt=0, allow_inf_nan=False, description="max flow step")
+    goal_tolerance: float = Field(1e-3, strict=True, gt=0, allow_inf_nan=False)
+    max_steps: int = Field(2000, strict=True, ge=1, le=MAX_FLOW_STEPS)
 
 
 # ---------------------------------------------------------------- validation

@@ -10,7 +10,9 @@ which the fates are decided.
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from typing import Annotated
+
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, model_validator
 
 from desim.latency import LatencyConfig
 
@@ -24,6 +26,7 @@ __all__ = [
     "Partition",
     "RadioOutage",
     "max_vehicle",
+    "vehicle_refs",
 ]
 
 #: Every fate a record can have (``messages.fate`` column, docs/reading.md 5).
@@ -40,8 +43,10 @@ FATES: tuple[str, ...] = (
 #: table's ``messages_<fate>`` columns.
 FINAL_FATES: tuple[str, ...] = tuple(sorted(f for f in FATES if f != "in_flight"))
 
+# Strict: a string or a boolean is not coerced into a number (docs/architecture.md 2).
 _CONFIG = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
-_Vehicle = Field(ge=0)
+_Vehicle = Field(strict=True, ge=0)
+_VehicleId = Annotated[int, Field(strict=True)]
 
 
 class LinkOverride(BaseModel):
@@ -51,6 +56,12 @@ class LinkOverride(BaseModel):
     src: int = _Vehicle
     dst: int = _Vehicle
     latency: LatencyConfig
+
+    @model_validator(mode="after")
+    def _two_ends(self) -> LinkOverride:
+        if self.src == self.dst:  # the channel never sends a message to its sender
+            raise ValueError(f"src={self.src} and dst={self.dst}: a link joins two vehicles")
+        return self
 
 
 class GilbertElliott(BaseModel):
@@ -63,10 +74,10 @@ class GilbertElliott(BaseModel):
     """
 
     model_config = _CONFIG
-    p_good_to_bad: float = Field(ge=0, le=1)
-    p_bad_to_good: float = Field(gt=0, le=1)
-    loss_good: float = Field(0.0, ge=0, le=1)
-    loss_bad: float = Field(1.0, ge=0, le=1)
+    p_good_to_bad: float = Field(strict=True, ge=0, le=1)
+    p_bad_to_good: float = Field(strict=True, gt=0, le=1)
+    loss_good: float = Field(0.0, strict=True, ge=0, le=1)
+    loss_bad: float = Field(1.0, strict=True, ge=0, le=1)
 
 
 class Partition(BaseModel):
@@ -77,10 +88,10 @@ class Partition(BaseModel):
     """
 
     model_config = _CONFIG
-    start: float = Field(ge=0)
-    end: float
-    groups: list[list[int]] = Field(min_length=1)
-    one_way: bool = False
+    start: float = Field(strict=True, ge=0)
+    end: float = Field(strict=True)
+    groups: list[list[_VehicleId]] = Field(min_length=1)
+    one_way: StrictBool = False
 
     @model_validator(mode="after")
     def _check(self) -> Partition:
@@ -102,8 +113,8 @@ class RadioOutage(BaseModel):
 
     model_config = _CONFIG
     vehicle: int = _Vehicle
-    start: float = Field(ge=0)
-    end: float
+    start: float = Field(strict=True, ge=0)
+    end: float = Field(strict=True)
 
     @model_validator(mode="after")
     def _check(self) -> RadioOutage:
@@ -122,12 +133,12 @@ class NetworkConfig(BaseModel):
     model_config = _CONFIG
     latency: LatencyConfig = LatencyConfig()
     links: list[LinkOverride] = Field(default_factory=list)
-    loss: float = Field(0.0, ge=0, lt=1)
+    loss: float = Field(0.0, strict=True, ge=0, lt=1)
     burst: GilbertElliott | None = None
-    duplication: float = Field(0.0, ge=0, lt=1)
+    duplication: float = Field(0.0, strict=True, ge=0, lt=1)
     partitions: list[Partition] = Field(default_factory=list)
     outages: list[RadioOutage] = Field(default_factory=list)
-    range: float | None = Field(None, gt=0)
+    range: float | None = Field(None, strict=True, gt=0)
 
     @model_validator(mode="after")
     def _unique_links(self) -> NetworkConfig:
@@ -137,9 +148,20 @@ class NetworkConfig(BaseModel):
         return self
 
 
+def vehicle_refs(config: NetworkConfig) -> list[tuple[str, int]]:
+    """Every vehicle id the config mentions, with its dotted place (``outages[0].vehicle``).
+
+    The scenario checks each against the fleet (desim.scenario.Scenario), so an id out
+    of range is a validation error naming the field rather than a failure of the channel.
+    """
+    refs = [(f"links[{k}].{end}", getattr(o, end)) for k, o in enumerate(config.links)
+            for end in ("src", "dst")]  # fmt: skip
+    refs += [(f"partitions[{k}].groups[{g}][{m}]", v) for k, p in enumerate(config.partitions)
+             for g, group in enumerate(p.groups) for m, v in enumerate(group)]  # fmt: skip
+    refs += [(f"outages[{k}].vehicle", o.vehicle) for k, o in enumerate(config.outages)]
+    return refs
+
+
 def max_vehicle(config: NetworkConfig) -> int:
     """Largest vehicle id the config mentions (-1 if none)."""
-    ids = [o.src for o in config.links] + [o.dst for o in config.links]
-    ids += [v for p in config.partitions for g in p.groups for v in g]
-    ids += [o.vehicle for o in config.outages]
-    return max(ids, default=-1)
+    return max((v for _, v in vehicle_refs(config)), default=-1)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, model_validator
 
 __all__ = ["ProtocolConfig"]
 
@@ -51,17 +51,17 @@ class ProtocolConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     variant: Literal["paper", "hardened", "robust"] = "paper"
-    response_timeout: float = Field(1.0, gt=0.0, allow_inf_nan=False)
-    reply_timeout: float = Field(1.0, gt=0.0, allow_inf_nan=False)
-    offer_timeout: float = Field(2.0, gt=0.0, allow_inf_nan=False)
-    confirm_timeout: float = Field(2.0, gt=0.0, allow_inf_nan=False)
-    waypoint_timeout: float = Field(10.0, gt=0.0, allow_inf_nan=False)
-    exit_on_waypoint: bool = False
-    rerequest_delay: float = Field(2.0, gt=0.0, allow_inf_nan=False)
-    poll_interval: float = Field(2.0, gt=0.0, allow_inf_nan=False)
-    adaptive_timeouts: bool | None = None
-    rto_min: float = Field(0.05, gt=0.0, allow_inf_nan=False)
-    rto_max: float = Field(10.0, gt=0.0, allow_inf_nan=False)
+    response_timeout: float = Field(1.0, gt=0.0, allow_inf_nan=False, strict=True)
+    reply_timeout: float = Field(1.0, gt=0.0, allow_inf_nan=False, strict=True)
+    offer_timeout: float = Field(2.0, gt=0.0, allow_inf_nan=False, strict=True)
+    confirm_timeout: float = Field(2.0, gt=0.0, allow_inf_nan=False, strict=True)
+    waypoint_timeout: float = Field(10.0, gt=0.0, allow_inf_nan=False, strict=True)
+    exit_on_waypoint: StrictBool = False
+    rerequest_delay: float = Field(2.0, gt=0.0, allow_inf_nan=False, strict=True)
+    poll_interval: float = Field(2.0, gt=0.0, allow_inf_nan=False, strict=True)
+    adaptive_timeouts: StrictBool | None = None
+    rto_min: float = Field(0.05, gt=0.0, allow_inf_nan=False, strict=True)
+    rto_max: float = Field(10.0, gt=0.0, allow_inf_nan=False, strict=True)
 
     @model_validator(mode="after")
     def _bounds(self) -> ProtocolConfig:

@@ -159,6 +159,9 @@ def make_plan(spec: SweepSpec, where: Path | None = None, label: str | None = No
     where : directory a relative ``base`` path is resolved against (the spec's own).
     """
     label = label or spec.name
+    too_many = spec.size_error()  # again: a spec copied without validation; before any draw
+    if too_many:
+        raise SweepError(f"{label}: {too_many}")
     base_src: str | Path = spec.base
     if where is not None and not Path(spec.base).is_absolute():
         candidate = where / spec.base

@@ -37,21 +37,24 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Discriminator,
     Field,
+    StrictBool,
     Tag,
     ValidationError,
     model_validator,
 )
 
-from desim.scenario import Scenario
+from desim.scenario import MAX_SEED, Scenario
 from scenarios import toml
 from scenarios.loader import ScenarioError, load_dict
 from scenarios.swarm import SwarmSpec
 
 __all__ = [
+    "MAX_PLANNED_RUNS",
     "ChoiceFactor",
     "GridFactor",
     "LogUniformFactor",
@@ -65,7 +68,13 @@ __all__ = [
     "read_spec",
 ]
 
-_MAX_RUNS = 10_000_000
+#: Largest number of planned runs (grid points x replications).  The plan is built, every
+#: run's scenario validated and held in memory before anything is written: measured
+#: 0.4-0.9 ms and 1-2 KB a run (the built-in 10^4-run sweeps plan in 4-9 s), so 10^5
+#: runs plan in about a minute and 100-200 MB, where 10^7 took over an hour and ~15 GB.
+#: Ten times the largest built-in sweep; a larger study is several sweeps with other
+#: root seeds.  Checked before anything is drawn (SweepSpec and make_plan).
+MAX_PLANNED_RUNS = 100_000
 
 
 class SweepError(ScenarioError):
@@ -76,7 +85,14 @@ class _Frozen(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
+Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+Positive = Annotated[float, Field(strict=True, gt=0, allow_inf_nan=False)]
+
+
+def _seed(n: int) -> int:
+    if n > MAX_SEED:
+        raise ValueError(f"seed {n} exceeds MAX_SEED = 2**63 - 1 (int64 seed columns)")
+    return n
 
 
 class UniformFactor(_Frozen):
@@ -100,8 +116,8 @@ class LogUniformFactor(_Frozen):
     """``exp(U[log low, log high))`` for positive bounds (rates, thresholds)."""
 
     dist: Literal["log-uniform"]
-    low: Annotated[float, Field(gt=0, allow_inf_nan=False)]
-    high: Annotated[float, Field(gt=0, allow_inf_nan=False)]
+    low: Positive
+    high: Positive
 
     @model_validator(mode="after")
     def _order(self) -> LogUniformFactor:
@@ -119,7 +135,7 @@ class ChoiceFactor(_Frozen):
 
     dist: Literal["choice"]
     values: list[Any] = Field(min_length=1)
-    weights: list[Annotated[float, Field(gt=0, allow_inf_nan=False)]] | None = None
+    weights: list[Positive] | None = None
 
     @model_validator(mode="after")
     def _weights(self) -> ChoiceFactor:
@@ -159,10 +175,10 @@ Factor = Annotated[
 class RecordingSpec(_Frozen):
     """Recording overrides applied to every run (decimate or drop the timeseries)."""
 
-    timeseries: bool | None = None
-    interval: Annotated[float, Field(gt=0, allow_inf_nan=False)] | None = None
-    detector: bool | None = None
-    messages: bool | None = None
+    timeseries: StrictBool | None = None
+    interval: Positive | None = None
+    detector: StrictBool | None = None
+    messages: StrictBool | None = None
 
 
 class SweepSpec(_Frozen):
@@ -172,10 +188,10 @@ class SweepSpec(_Frozen):
     description: str = ""
     base: str = Field(min_length=1)
     set: list[str] = Field(default_factory=list)
-    seed: Annotated[int, Field(ge=0)]
-    replications: Annotated[int, Field(ge=1, le=_MAX_RUNS)] = 1
-    baseline: bool = True
-    chunk_size: Annotated[int, Field(ge=1, le=100_000)] | None = None
+    seed: Annotated[int, Field(strict=True, ge=0), AfterValidator(_seed)]
+    replications: Annotated[int, Field(strict=True, ge=1, le=MAX_PLANNED_RUNS)] = 1
+    baseline: StrictBool = True
+    chunk_size: Annotated[int, Field(strict=True, ge=1, le=100_000)] | None = None
     recording: RecordingSpec = Field(default_factory=RecordingSpec)
     factors: dict[str, Factor] = Field(default_factory=dict)
     swarm: SwarmSpec | None = None
@@ -208,12 +224,29 @@ class SweepSpec(_Frozen):
             clash = sorted(set(self.factors) & set(self.swarm.keys()))
             if clash:
                 raise ValueError(f"factor {clash[0]!r} is also drawn by swarm mode")
-        points = math.prod(len(f.grid) for f in self.factors.values() if isinstance(f, GridFactor))
-        if points * self.replications > _MAX_RUNS:
-            raise ValueError(
-                f"{points} points x {self.replications} replications exceed {_MAX_RUNS} runs"
-            )
+        too_many = self.size_error()
+        if too_many:
+            raise ValueError(too_many)
         return self
+
+    @property
+    def points(self) -> int:
+        """Grid points: the product of the grid factors' lengths."""
+        return math.prod(len(f.grid) for f in self.factors.values() if isinstance(f, GridFactor))
+
+    @property
+    def planned(self) -> int:
+        """Runs the plan will hold: grid points x replications."""
+        return self.points * self.replications
+
+    def size_error(self) -> str | None:
+        """Why the plan would be too large (:data:`MAX_PLANNED_RUNS`), or None."""
+        if self.planned <= MAX_PLANNED_RUNS:
+            return None
+        return (
+            f"{self.points} grid points x replications={self.replications} = {self.planned} "
+            f"runs exceed MAX_PLANNED_RUNS = {MAX_PLANNED_RUNS}"
+        )
 
     @property
     def grid_keys(self) -> list[str]:

@@ -3,6 +3,8 @@ faults (:class:`desim.scenario.FaultConfig`), and the world's waypoint operation
 
 from __future__ import annotations
 
+import json
+
 import pandas as pd
 import pytest
 
@@ -125,11 +127,11 @@ def test_time_faults_serialize_as_before_and_waypoint_ones_name_their_trigger() 
     assert dumped == {"vehicle": 0, "kind": "stuck", "start": 1.0, "end": 2.0}
     sc = load("fig5-corridor", [_faults(0.0, 5.0)])
     flat = sc.flat()["faults"]
-    assert flat == repr([
+    assert json.loads(flat) == [  # JSON text (any Parquet reader parses it)
         {"vehicle": 0, "kind": "navigation", "start": 0.0, "end": None},
         {"vehicle": 1, "kind": "stuck", "start": 0.0, "end": 5.0, "trigger": "waypoint"},
         {"vehicle": 2, "kind": "stuck", "start": 0.0, "end": 5.0, "trigger": "waypoint"},
-    ])  # fmt: skip
+    ]  # fmt: skip
     # The dump round-trips (sweep.json stores the resolved base this way).
     again = type(sc).model_validate(sc.model_dump(mode="json"))
     assert again == sc and again.faults[1].trigger == "waypoint"

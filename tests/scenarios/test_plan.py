@@ -16,7 +16,7 @@ from desim.scenario import Scenario
 from scenarios.dataset import encode_table
 from scenarios.loader import load
 from scenarios.plan import CHUNK_TARGET_S, auto_chunk_size, estimate_run_seconds, make_plan
-from scenarios.sweep import LogUniformFactor, UniformFactor, load_spec
+from scenarios.sweep import LogUniformFactor, SweepError, UniformFactor, load_spec
 
 from .helpers import SPEC, TINY
 
@@ -114,3 +114,25 @@ def test_run_cost_estimate_scales_with_fleet_duration_period_and_baseline():
         load("random", ["fleet.count=4", "timing.duration=20"]), False
     ) == pytest.approx(2 * one)
     assert estimate_run_seconds(sc, baseline=True) == pytest.approx((2 if sc.help else 1) * one)
+
+
+def test_a_plan_too_large_is_refused_before_any_draw() -> None:
+    """make_plan checks the size again (a spec copied without validation, as the runner
+    copies one with --set overrides) before resolving the base or drawing a factor."""
+    import signal
+
+    spec, _ = load_spec({**SPEC, "replications": 2})
+    huge = spec.model_copy(update={"replications": 10_000_000})  # not validated
+
+    def stop(signum: int, frame: object) -> None:
+        raise TimeoutError("make_plan started planning 2 x 10^7 runs")
+
+    old = signal.signal(signal.SIGALRM, stop)
+    signal.alarm(5)  # before: minutes of planning and gigabytes of memory
+    try:
+        with pytest.raises(SweepError, match=r"2 grid points x replications=10000000 = "
+                                             r"20000000 runs exceed MAX_PLANNED_RUNS"):  # fmt: skip
+            make_plan(huge)
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)

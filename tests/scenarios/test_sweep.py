@@ -238,3 +238,44 @@ def test_missing_seed_and_invalid_toml_are_bad_input(tmp_path: Path) -> None:
     path.write_text("base = 'random'\nseed = [\n")
     with pytest.raises(SweepError, match="invalid TOML"):
         load_spec(path)
+
+
+# ------------------------------------------------------- validation before any work
+
+
+@pytest.mark.parametrize(
+    ("patch", "needle"),
+    [
+        # int64 `seed` columns: before, planned, then failed writing plan.parquet
+        ({"seed": 2**63}, "seed 9223372036854775808 exceeds MAX_SEED = 2**63 - 1"),
+        ({"baseline": "yes"}, "baseline"),  # lax mode took it for true
+        ({"replications": "3"}, "replications"),
+        ({"recording": {"timeseries": "no"}}, "recording.timeseries"),
+        ({"factors": {"network.loss": {"dist": "uniform", "low": "0", "high": 0.1}}}, "low"),
+    ],
+)
+def test_bad_seeds_and_coerced_values_exit_2_and_write_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], patch: dict, needle: str
+) -> None:
+    spec = write_spec(tmp_path, {**SPEC, "replications": 2} | patch)
+    out = tmp_path / "ds"
+    assert main(["sweep", str(spec), "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and needle in err, err
+    assert not out.exists()
+
+
+def test_the_number_of_planned_runs_is_bounded_before_anything_is_drawn() -> None:
+    from scenarios.sweep import MAX_PLANNED_RUNS
+
+    t0 = time.monotonic()
+    with pytest.raises(SweepError) as err:  # before: accepted, then minutes of planning
+        load_spec({**SPEC, "replications": 10_000_000})
+    assert "\n" not in str(err.value) and "replications" in str(err.value)
+    grid = {"network.loss": [0.0, 0.1], "detector.alpha": [0.01 * k for k in range(1, 11)]}
+    with pytest.raises(SweepError, match=r"20 grid points x replications=5001 = 100020 runs "
+                                         r"exceed MAX_PLANNED_RUNS = 100000"):  # fmt: skip
+        load_spec({**SPEC, "factors": grid, "replications": 5001})
+    assert time.monotonic() - t0 < 1.0
+    spec, _ = load_spec({**SPEC, "factors": grid, "replications": MAX_PLANNED_RUNS // 20})
+    assert spec.planned == MAX_PLANNED_RUNS
