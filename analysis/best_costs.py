@@ -10,8 +10,8 @@ random starts shared by every run with the same problem.
 
 from __future__ import annotations
 
-import ast
 import hashlib
+import json
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -63,8 +63,9 @@ class RunProblem:
 
 
 def _literal(value: object) -> Any:
+    """A nested parameter as the runs table stores it (JSON text) back as Python."""
     if isinstance(value, str):
-        return ast.literal_eval(value)
+        return json.loads(value)
     return value
 
 

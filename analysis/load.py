@@ -8,10 +8,14 @@ A dataset directory ``DIR`` holds one folder per table, each with shards::
 ``desim run`` writes a one-run dataset, ``desim sweep`` many shards (plus ``sweep.json``
 and ``plan.parquet``), possibly while we read. :func:`load` therefore
 
+* reads only the shards whose manifests verify (:func:`desim.dataset.verify`: every
+  listed file present, with its size and SHA-256): a shard missing, truncated, altered
+  or copied over another, a stray file, or a format this code does not read is a
+  :class:`desim.dataset.DatasetError` naming the file; shards a live writer has not yet
+  listed are left out, not reported;
 * reads through ``pyarrow.dataset`` with column selection and filters pushed down, so a
-  large sweep loads only what is asked;
-* ignores writers' temporaries (names starting with ``.`` or ``_``, e.g. ``.tmp-*``) and
-  tolerates a table with no shard yet (an empty frame with the engine's schema);
+  large sweep loads only what is asked, and tolerates a table with no shard yet (an
+  empty frame with the engine's schema);
 * unifies the shards' schemas permissively, because runs of different scenarios can
   disagree (``fleet.count`` null in one shard, int in another; a protocol counter added
   by a newer engine) and pyarrow would otherwise trust the first file only;
@@ -35,21 +39,11 @@ import pyarrow.compute as pc
 import pyarrow.dataset as ds
 import pyarrow.fs as pafs
 
-from desim.engine import MESSAGE_COLUMNS
-from desim.recording import DETECTOR_COLUMNS, EVENT_COLUMNS, TIMESERIES_COLUMNS
+from desim.dataset import SORT_KEYS, TABLES, DatasetError, verify, writer_active
+from desim.dataset import columns as table_columns
 
-__all__ = ["TABLES", "Dataset", "load", "param_columns"]
+__all__ = ["TABLES", "Dataset", "DatasetError", "load", "param_columns"]
 
-TABLES = ("runs", "events", "timeseries", "detector", "messages")
-
-#: Schemas of the tables the engine writes with fixed columns (for empty frames).
-_SCHEMAS: dict[str, dict[str, str]] = {
-    "runs": {"run_id": "int64", "seed": "int64", "status": "string", "scenario": "string"},
-    "events": EVENT_COLUMNS,
-    "timeseries": TIMESERIES_COLUMNS,
-    "detector": DETECTOR_COLUMNS,
-    "messages": MESSAGE_COLUMNS,
-}
 
 #: Top-level scenario fields that are parameters although their names have no dot.
 _TOP_LEVEL_PARAMS = ("scenario", "help", "obstacles", "faults")
@@ -93,30 +87,24 @@ def _expression(filters: Filter | None) -> ds.Expression | None:
 
 
 def _empty(table: str, columns: Sequence[str] | None) -> pd.DataFrame:
-    schema = _SCHEMAS[table]
+    schema = table_columns(table)
     cols = [c for c in schema if columns is None or c in columns]
     return pd.DataFrame({c: pd.Series(dtype=schema[c]) for c in cols})
 
 
-def _table_dataset(root: Path, table: str) -> ds.Dataset | None:
-    """The shards of one table (temporaries ignored), schemas unified; None if none."""
-    folder = root / table
-    if not folder.is_dir():
+def _table_dataset(files: Sequence[Path]) -> ds.Dataset | None:
+    """The verified shards of one table, schemas unified; None if none."""
+    if not files:
         return None
     fs = pafs.LocalFileSystem()
-    selector = pafs.FileSelector(str(folder), recursive=False, allow_not_found=True)
-    options = ds.FileSystemFactoryOptions(selector_ignore_prefixes=[".", "_"])
-    factory = ds.FileSystemDatasetFactory(fs, selector, ds.ParquetFileFormat(), options)
-    for attempt in range(3):
-        try:
-            schema = factory.inspect(promote_options="permissive", fragments=None)
-            dset = factory.finish(schema)
-            break
-        except FileNotFoundError:  # a shard replaced between listing and reading: relist
-            if attempt == 2:
-                raise
-            factory = ds.FileSystemDatasetFactory(fs, selector, ds.ParquetFileFormat(), options)
-    return dset if dset.files else None
+    factory = ds.FileSystemDatasetFactory(
+        fs, [str(p) for p in files], ds.ParquetFileFormat(), ds.FileSystemFactoryOptions()
+    )
+    try:
+        schema = factory.inspect(promote_options="permissive", fragments=None)
+        return factory.finish(schema)
+    except (OSError, pa.ArrowInvalid) as exc:  # verified a moment ago: changed since
+        raise DatasetError(f"{files[0].parent}: a shard changed while reading ({exc})") from None
 
 
 @dataclass(frozen=True)
@@ -136,6 +124,7 @@ class Dataset:
     path: Path
     columns: Mapping[str, tuple[str, ...] | None] = field(default_factory=dict)
     filters: ds.Expression | None = None
+    files: Mapping[str, tuple[Path, ...]] = field(default_factory=dict)
     _cache: dict[str, pd.DataFrame] = field(
         default_factory=dict, init=False, repr=False, compare=False
     )
@@ -150,7 +139,7 @@ class Dataset:
 
     def has(self, name: str) -> bool:
         """Whether ``name`` has at least one finished shard on disk."""
-        return _table_dataset(self.path, name) is not None
+        return bool(self.files.get(name))
 
     @property
     def runs(self) -> pd.DataFrame:
@@ -191,7 +180,7 @@ class Dataset:
     ) -> pd.DataFrame:
         if wanted is None:
             wanted = self.columns.get(name)
-        dset = _table_dataset(self.path, name)
+        dset = _table_dataset(self.files.get(name, ()))
         if dset is None:
             return _empty(name, wanted)
         names = dset.schema.names
@@ -212,22 +201,15 @@ class Dataset:
         """run_ids present in `runs` (after filters); None when `runs` has no shard."""
         if "runs" in self._cache and "run_id" in self._cache["runs"]:
             return pa.array(self._cache["runs"]["run_id"].to_numpy(), pa.int64())
-        dset = _table_dataset(self.path, "runs")
+        dset = _table_dataset(self.files.get("runs", ()))
         if dset is None:
             return None
         return dset.to_table(columns=["run_id"], filter=self.filters).column("run_id")
 
 
 def _sorted(name: str, df: pd.DataFrame) -> pd.DataFrame:
-    """Shards come back in file order; give every table a stable, documented order."""
-    keys = {
-        "runs": ["run_id"],
-        "events": ["run_id", "seq"],
-        "timeseries": ["run_id", "t", "vehicle"],
-        "detector": ["run_id", "t", "vehicle"],
-        "messages": ["run_id", "message_id", "copy"],
-    }[name]
-    keys = [k for k in keys if k in df.columns]
+    """Shards come back in file order; give every table its documented order."""
+    keys = [k for k in SORT_KEYS[name] if k in df.columns]
     if keys and len(df):
         df = df.sort_values(keys, kind="stable").reset_index(drop=True)
     return df
@@ -279,10 +261,21 @@ def load(
         raise ValueError(f"columns must be a list of names or a mapping, got {columns!r}")
     else:
         cols = {t: tuple(columns) for t in TABLES}
-    dataset = Dataset(root, cols, _expression(filters))
+    dataset = Dataset(root, cols, _expression(filters), _verified_files(root))
     for t in tables or ():
         dataset.table(t)
     return dataset
+
+
+def _verified_files(root: Path) -> dict[str, tuple[Path, ...]]:
+    """The shards listed by manifests that verify (desim.dataset); any other finding is a
+    :class:`DatasetError` naming the file, except shards a live writer has not finished."""
+    found = verify(root)
+    if found.bad:
+        raise DatasetError(found.first_problem())
+    if found.stray and not writer_active(root):
+        raise DatasetError(found.first_problem())
+    return dict(found.files)
 
 
 def _hashable(value: object) -> object:

@@ -8,6 +8,7 @@ without touching the disk.
 
 from __future__ import annotations
 
+import json
 import time
 from dataclasses import dataclass
 
@@ -41,12 +42,21 @@ class RunResult:
 
     def tables(self) -> dict[str, pd.DataFrame]:
         return {
-            "runs": pd.DataFrame([self.run]),
+            "runs": pd.DataFrame([{k: _flat_value(v) for k, v in self.run.items()}]),
             "events": self.events,
             "timeseries": self.timeseries,
             "detector": self.detector,
             "messages": self.messages,
         }
+
+
+def _flat_value(value: object) -> object:
+    """Nested parameters (tables, lists of tables) as JSON text, as a sweep stores them."""
+    if isinstance(value, dict) or (
+        isinstance(value, list | tuple) and any(isinstance(x, dict | list) for x in value)
+    ):
+        return json.dumps(value, sort_keys=True, default=str)
+    return value
 
 
 def build_world(

@@ -10,8 +10,11 @@ writes (:mod:`scenarios.runner`).  The execution engines are in :mod:`scenarios.
 
 from __future__ import annotations
 
+import json
+import os
 import shlex
 import signal
+import threading
 import time
 import traceback
 from dataclasses import dataclass
@@ -20,8 +23,9 @@ from typing import Any
 import pandas as pd
 import pyarrow as pa
 
+from desim.dataset import TABLES, code_version, columns
 from desim.network import FINAL_FATES
-from scenarios.dataset import TABLES, encode_table
+from scenarios.dataset import encode_table
 from scenarios.plan import PlannedRun
 from scenarios.sweep import build_scenario
 
@@ -66,6 +70,7 @@ RUN_COLUMNS: dict[str, pa.DataType] = {
     "replay": _STR,
     "swarm": _STR,
 }
+_ORPHAN_POLL_S = 0.5  # how soon an orphaned worker notices
 _TAGS = {"bool": pa.bool_(), "int64": pa.int64(), "float64": pa.float64(), "string": _STR}
 
 
@@ -95,16 +100,36 @@ class ChunkOutput:
     statuses: tuple[str, ...]
     errors: tuple[tuple[int, str], ...]
     compute_s: float
+    code: str = ""  # desim.dataset.code_version() of the worker that computed it
 
 
 def shard_name(chunk: int) -> str:
     return f"chunk-{chunk:06d}"
 
 
-def worker_init() -> None:
+def worker_init(driver: int | None = None) -> None:
+    """Set up a pool worker: Ctrl-C left to the driver, and exit once the driver is gone.
+
+    ``driver`` is the driver's pid, passed at spawn time: a worker still starting up when
+    its driver dies must not mistake its new parent for the driver.
+    """
     # The driver owns Ctrl-C: it terminates workers itself, so they must not die on it
     # mid-chunk with a traceback each.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # A driver killed outright (SIGKILL, OOM) cannot terminate its workers: each one
+    # watches its parent and exits as soon as it is gone (re-parented), instead of
+    # blocking on a dead pipe for minutes.
+    parent = os.getppid() if driver is None else driver
+    if os.getppid() != parent:
+        os._exit(70)
+
+    def watch() -> None:
+        while True:
+            time.sleep(_ORPHAN_POLL_S)
+            if os.getppid() != parent:
+                os._exit(70)
+
+    threading.Thread(target=watch, name="desim-orphan-watch", daemon=True).start()
 
 
 def _run_one(task: ChunkTask, pr: PlannedRun) -> tuple[dict[str, Any], dict | None]:
@@ -133,7 +158,7 @@ def _run_one(task: ChunkTask, pr: PlannedRun) -> tuple[dict[str, Any], dict | No
             "wall_s": time.perf_counter() - t0,
         }
         if sc is not None:
-            flat = {k: v for k, v in sc.flat().items() if k not in ("name", "seed")}
+            flat = {k: v for k, v in sc.flat().items() if k not in ("name", "seed", "description")}
             row |= flat | {"scenario": sc.name, "n_vehicles": sc.fleet.size, "help": sc.help}
         tables = None
     row |= {"point": pr.point, "replicate": pr.replicate, "swarm": pr.swarm}
@@ -144,7 +169,9 @@ def _coerce(value: Any, typ: pa.DataType) -> Any:
     if value is None:
         return None
     if typ == _STR and not isinstance(value, str):
-        return str(value)
+        # Nested parameters (fault lists, partitions, a burst table) as JSON text, which
+        # every Parquet reader can parse (a Python repr is readable by Python only).
+        return json.dumps(value, sort_keys=True, default=str)
     if typ == pa.int64() and isinstance(value, float):
         return int(value) if value.is_integer() else None
     return value
@@ -186,16 +213,7 @@ def runs_table(rows: list[dict[str, Any]], columns: tuple[tuple[str, str], ...])
 
 
 def _empty(table: str) -> pd.DataFrame:
-    from desim.engine import MESSAGE_COLUMNS
-    from desim.recording import DETECTOR_COLUMNS, EVENT_COLUMNS, TIMESERIES_COLUMNS
-
-    cols = {
-        "events": EVENT_COLUMNS,
-        "timeseries": TIMESERIES_COLUMNS,
-        "detector": DETECTOR_COLUMNS,
-        "messages": MESSAGE_COLUMNS,
-    }[table]
-    return pd.DataFrame({c: pd.Series(dtype=t) for c, t in cols.items()})
+    return pd.DataFrame({c: pd.Series(dtype=t) for c, t in columns(table).items()})
 
 
 def run_chunk(task: ChunkTask) -> ChunkOutput:
@@ -217,4 +235,6 @@ def run_chunk(task: ChunkTask) -> ChunkOutput:
     blobs["runs"] = encode_table(runs_table(rows, task.columns))
     errors = tuple((r["run_id"], r["error"]) for r in rows if r["status"] == "error")
     statuses = tuple(str(r["status"]) for r in rows)
-    return ChunkOutput(task.chunk, blobs, statuses, errors, time.perf_counter() - t0)
+    return ChunkOutput(
+        task.chunk, blobs, statuses, errors, time.perf_counter() - t0, code_version()
+    )

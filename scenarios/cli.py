@@ -11,6 +11,7 @@ they call).
 from __future__ import annotations
 
 import argparse
+import shlex
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -41,17 +42,24 @@ def _scenario(args: argparse.Namespace):
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    from desim.dataset import FORMATS, DatasetInUse, writer_lock
     from desim.engine import simulate
     from scenarios.dataset import clean_temporaries, write_json, write_shard
 
     scenario = _scenario(args)
+    _check_name(scenario.name)
     out = Path(args.out) if args.out else Path("out") / scenario.name
-    if out.exists() and not out.is_dir():
-        raise BadInput(f"--out {str(out)!r}: exists and is not a directory")
+    _check_run_out(out)
     result = simulate(scenario, baseline=not args.no_baseline)
-    clean_temporaries(out)
-    write_shard(out, "run-000000", result.tables())
-    write_json(out / "scenario.json", scenario.model_dump(mode="json"))
+    try:
+        with writer_lock(out, f"desim run {scenario.name}"):
+            _check_run_out(out)  # again, now that no other writer can change it
+            clean_temporaries(out)
+            write_shard(out, "run-000000", result.tables())
+            write_json(out / "scenario.json", scenario.model_dump(mode="json"))
+            write_json(out / "run.json", {"format": FORMATS["run"], "name": scenario.name})
+    except DatasetInUse as exc:
+        raise BadInput(str(exc)) from None
     run = result.run
     print(
         f"scenario {scenario.name}: {result.final_positions.shape[0]} vehicles, "
@@ -111,6 +119,25 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _check_name(name: str) -> None:
+    # The name becomes a directory (out/<name>) and file names: a path would escape them.
+    if "/" in name or "\\" in name or ".." in name or name.startswith(".") or "\0" in name:
+        raise BadInput(f"name={name!r}: may not contain '/', '\\', '..' or start with '.'")
+
+
+def _check_run_out(out: Path) -> None:
+    """``desim run`` writes into an empty directory or over an earlier ``desim run``'s."""
+    from desim.dataset import LOCK_NAME
+
+    if out.exists() and not out.is_dir():
+        raise BadInput(f"--out {str(out)!r}: exists and is not a directory")
+    if (out / "sweep.json").exists():
+        raise BadInput(f"--out {str(out)!r}: holds a sweep; desim run writes one-run datasets")
+    if out.is_dir() and not (out / "run.json").is_file():
+        if any(p.name != LOCK_NAME for p in out.iterdir()):
+            raise BadInput(f"--out {str(out)!r}: not empty and not a desim run dataset")
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     from scenarios.loader import ScenarioError
     from scenarios.runner import SweepFailed, SweepInterrupted, run_sweep
@@ -145,7 +172,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         f"violation {report.violation}"
     )
     for run_id, error in report.errors[:3]:
-        print(f"  run {run_id} error: {error}  (replay: desim replay {out} {run_id})")
+        again = f"desim replay {shlex.quote(str(out))} {run_id}"
+        print(f"  run {run_id} error: {error}  (replay: {again})")
     if report.remaining:
         print(f"{report.remaining} runs remain; resume with: {report.resume_command()} --resume")
     print(f"dataset written to {out}/")
@@ -521,6 +549,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BadInput as exc:
         print(f"desim {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+    except Exception as exc:
+        # Imported here: `desim --help` must not pay for the engine's imports.
+        from desim.dataset import DatasetError, WriteFailed
+
+        # A dataset failing its manifests (not to be trusted), or a write the file system
+        # refused (disk full, read-only, file too large, permission): one line, exit 1.
+        if isinstance(exc, DatasetError | WriteFailed):
+            print(f"desim {args.command}: error: {exc}", file=sys.stderr)
+            return EXIT_FOUND
+        raise
     except KeyboardInterrupt:
         print("desim: interrupted", file=sys.stderr)
         return 130

@@ -1,23 +1,23 @@
-"""Parquet dataset writing, atomic and idempotent (docs/reading.md 5).
+"""Writing datasets: atomic, idempotent, one writer for sweeps and single runs.
 
-Layout of a dataset directory ``DIR``::
+The format (tables, manifests, lock, code version) is :mod:`desim.dataset`'s.  A shard's
+tables are written each to a hidden temporary in its table's folder, flushed, then
+``os.replace``-d onto their deterministic final names, ``runs`` last, and its manifest
+after them all: a shard is complete iff its manifest verifies, a crashed writer leaves
+only temporaries that the next writer removes (its own names only), and writing the same
+shard again overwrites instead of duplicating.  ``desim run`` writes a one-run dataset
+through the same :func:`write_shard`, so readers see one format.
 
-    DIR/runs/<shard>.parquet        one row per run
-    DIR/events/<shard>.parquet      ...and the other tables, same shard names
-    DIR/timeseries/ DIR/detector/ DIR/messages/
-
-A shard is written to a hidden temporary name in the same directory, flushed, then
-``os.replace``-d onto its deterministic final name.  A reader (pyarrow ignores files
-starting with ``.`` or ``_``) therefore never sees half a file, a crashed writer leaves
-only a temporary that the next writer removes, and writing the same shard again
-overwrites instead of duplicating.  A single ``desim run`` is a one-run dataset, so the
-analysis loaders read both alike.
+A failed write (disk full, read-only file system, file-size limit, permission) raises
+:class:`WriteFailed`: one line naming the path; what was written before stays valid and a
+resume carries on from it.
 """
 
 from __future__ import annotations
 
 import json
 import os
+import re
 from pathlib import Path
 from typing import Any
 
@@ -25,59 +25,52 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from desim.dataset import MANIFEST_DIR, TABLES, WriteFailed, code_version, manifest_for
+
 __all__ = [
     "TABLES",
+    "WriteFailed",
     "atomic_write_bytes",
     "clean_temporaries",
     "encode_table",
     "write_json",
     "write_shard",
-    "write_shard_bytes",
 ]
 
-TABLES = ("runs", "events", "timeseries", "detector", "messages")
 _TMP_PREFIX = ".tmp-"
+# The temporaries this module names (``.tmp-<final name>.<pid>``), per folder kind: only
+# these are ever removed, so a user's own ``.tmp-*`` files are left alone.
+_OWN_TMP = {
+    "top": re.compile(r"^\.tmp-(sweep\.json|run\.json|scenario\.json|plan\.parquet)\.\d+$"),
+    "table": re.compile(r"^\.tmp-(chunk|run)-\d{6}\.parquet\.\d+$"),
+    "manifest": re.compile(r"^\.tmp-(chunk|run)-\d{6}\.json\.\d+$"),
+}
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` via a temporary file and an atomic rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.parent / f"{_TMP_PREFIX}{path.name}.{os.getpid()}"
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        with_tmp = tmp.exists()
+        if with_tmp:
+            try:
+                tmp.unlink()
+            except OSError:
+                pass
+        raise WriteFailed(exc.errno, f"cannot write {path}: {exc.strerror or exc}") from None
 
 
 def write_json(path: Path, obj: Any) -> None:
     atomic_write_bytes(
         path, (json.dumps(obj, indent=2, sort_keys=True, default=str) + "\n").encode()
     )
-
-
-def _to_table(df: pd.DataFrame) -> pa.Table:
-    return pa.Table.from_pandas(df, preserve_index=False)
-
-
-def write_shard(out: Path, shard: str, frames: dict[str, pd.DataFrame]) -> None:
-    """Write each table's frame of one shard atomically (runs last: it marks completion).
-
-    The `runs` shard is written after the others so that a run listed in `runs` always
-    has its events, timeseries and messages on disk (resume trusts `runs`).
-    """
-    order = [t for t in TABLES if t != "runs" and t in frames] + ["runs"]
-    for table in order:
-        df = frames.get(table)
-        if df is None:
-            continue
-        final = out / table / f"{shard}.parquet"
-        final.parent.mkdir(parents=True, exist_ok=True)
-        tmp = final.parent / f"{_TMP_PREFIX}{final.name}.{os.getpid()}"
-        pq.write_table(_to_table(df), tmp, compression="zstd")
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, final)
 
 
 def encode_table(table: pd.DataFrame | pa.Table) -> bytes:
@@ -87,7 +80,7 @@ def encode_table(table: pd.DataFrame | pa.Table) -> bytes:
     Dask worker needs no shared file system); the driver only writes the bytes.
     """
     if isinstance(table, pd.DataFrame):
-        table = _to_table(table)
+        table = pa.Table.from_pandas(table, preserve_index=False)
     # Measured on the Figure 5 sweep: byte-stream-split floats compress ~20% better
     # (times, on a regular grid, stay dictionary-encoded), and min/max statistics of the
     # ~100 `runs` columns cost a third of a small shard; `run_id` keeps them for filters.
@@ -105,19 +98,35 @@ def encode_table(table: pd.DataFrame | pa.Table) -> bytes:
     return sink.getvalue().to_pybytes()
 
 
-def write_shard_bytes(out: Path, shard: str, blobs: dict[str, bytes]) -> None:
-    """Write encoded tables of one shard atomically, `runs` last (see :func:`write_shard`)."""
+def write_shard(
+    out: Path,
+    shard: str,
+    tables: dict[str, pd.DataFrame] | dict[str, bytes],
+    code: str | None = None,
+) -> dict[str, Any]:
+    """Write one shard's tables (frames or encoded bytes), ``runs`` last, then its manifest.
+
+    ``code``: the code version that computed the tables (a sweep passes its worker's;
+    default this process's).  Returns the manifest.
+    """
+    blobs = {t: v if isinstance(v, bytes) else encode_table(v) for t, v in tables.items()}
+    manifest = manifest_for(shard, blobs, code or code_version())
     for table in [t for t in TABLES if t != "runs" and t in blobs] + ["runs"]:
-        if table in blobs:
-            atomic_write_bytes(out / table / f"{shard}.parquet", blobs[table])
+        atomic_write_bytes(out / table / f"{shard}.parquet", blobs[table])
+    write_json(out / MANIFEST_DIR / f"{shard}.json", manifest)
+    return manifest
 
 
 def clean_temporaries(out: Path) -> int:
-    """Remove temporaries left by a crashed writer; returns how many were removed."""
+    """Remove the temporaries a crashed writer of this module left; returns how many."""
     removed = 0
-    if not out.exists():
-        return 0
-    for p in out.rglob(f"{_TMP_PREFIX}*"):
-        p.unlink(missing_ok=True)
-        removed += 1
+    folders = [(out, "top"), (out / MANIFEST_DIR, "manifest")]
+    folders += [(out / t, "table") for t in TABLES]
+    for folder, kind in folders:
+        if not folder.is_dir():
+            continue
+        for p in folder.iterdir():
+            if _OWN_TMP[kind].match(p.name):
+                p.unlink(missing_ok=True)
+                removed += 1
     return removed

@@ -54,7 +54,10 @@ class LocalEngine:
         self.workers = workers
         self.closed = False
         self.pool = ProcessPoolExecutor(
-            workers, mp_context=mp.get_context("spawn"), initializer=worker_init
+            workers,
+            mp_context=mp.get_context("spawn"),
+            initializer=worker_init,
+            initargs=(os.getpid(),),
         )
 
     def run(self, tasks: list[ChunkTask]) -> Iterator[ChunkOutput]:

@@ -26,6 +26,7 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 
+from desim.dataset import MANIFEST_DIR, DatasetError, verify
 from desim.engine import RunResult, simulate
 from desim.recording import EVENT_COLUMNS, event_lines
 from desim.rng import run_seed_sequence
@@ -90,6 +91,9 @@ def load_run(directory: str | Path, run_id: int) -> StoredRun:
     d = Path(directory)
     if isinstance(run_id, bool) or not isinstance(run_id, int) or run_id < 0:
         raise ReplayError(f"RUN_ID must be a non-negative integer, got {run_id!r}")
+    if not d.is_dir():
+        raise ReplayError(f"{str(d)!r}: not a dataset (no such directory)")
+    found = verify(d)  # a foreign format or a missing plan: DatasetError, one line
     if (d / "sweep.json").is_file():
         meta = json.loads((d / "sweep.json").read_text())
         plan = pq.read_table(d / "plan.parquet").to_pandas()
@@ -109,6 +113,10 @@ def load_run(directory: str | Path, run_id: int) -> StoredRun:
         seed, baseline = scenario.seed, False  # the digest does not depend on the baseline
     else:
         raise ReplayError(f"{str(d)!r}: no sweep.json or scenario.json: not a dataset")
+    if shard in found.bad:
+        raise DatasetError(found.bad[shard])
+    if shard not in found.manifests:
+        raise ReplayError(f"{d}: run_id={run_id} has not run yet (no {MANIFEST_DIR}/{shard}.json)")
     runs = _read_run_shard(d / "runs" / f"{shard}.parquet", run_id)
     if runs is None or not len(runs):
         raise ReplayError(f"{d}: run_id={run_id} has not run yet (no runs/{shard}.parquet)")
@@ -128,6 +136,24 @@ def _first_line_difference(stored: list[str], new: list[str]) -> str | None:
         k = min(len(stored), len(new))
         longer, which = (stored, "stored") if len(stored) > k else (new, "replayed")
         return f"event #{k} exists only in the {which} run ({len(stored)} stored, {len(new)} replayed):\n  {which}: {longer[k]}"  # noqa: E501
+    return None
+
+
+#: Outcome columns compared on replay besides the events: the numbers a paper reports
+#: (a worker running other code can reproduce the events yet compute other costs).
+_OUTCOMES = ("initial_cost", "final_cost", "no_help_final_cost", "n_events", "status")
+
+
+def _outcome_difference(stored: dict[str, Any], new: dict[str, Any], baseline: bool) -> str | None:
+    for key in _OUTCOMES:
+        if key == "no_help_final_cost" and not baseline:
+            continue  # not recomputed without the baseline run
+        a, b = stored.get(key), new.get(key)
+        if a is None or b is None:
+            continue
+        same = (pd.isna(a) and pd.isna(b)) if isinstance(a, float) and pd.isna(a) else a == b
+        if not same:
+            return f"events agree but {key} differs: stored {a!r}, replayed {b!r}"
     return None
 
 
@@ -168,6 +194,8 @@ def replay(directory: str | Path, run_id: int, *, plot: bool = False) -> ReplayR
             f"(final positions or the stored digest):\n  stored:   {stored_digest}\n"
             f"  replayed: {new_digest}"
         )
+    if divergence is None and status != "error":
+        divergence = _outcome_difference(stored.row, result.run, stored.baseline)
     if plot:
         from analysis.plots import plot_run
 

@@ -33,7 +33,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
@@ -41,14 +41,24 @@ from typing import Any
 
 import pyarrow.parquet as pq
 
-from scenarios.chunks import ChunkTask, shard_name
-from scenarios.dataset import (
+from desim.dataset import (
+    FORMATS,
+    LOCK_NAME,
+    MANIFEST_DIR,
     TABLES,
+    DatasetError,
+    code_version,
+    verify,
+    writer_lock,
+)
+from scenarios.chunks import ChunkOutput, ChunkTask, shard_name
+from scenarios.dataset import (
+    WriteFailed,
     atomic_write_bytes,
     clean_temporaries,
     encode_table,
     write_json,
-    write_shard_bytes,
+    write_shard,
 )
 from scenarios.engines import Engine, InlineEngine, make_engine
 from scenarios.plan import Plan, make_plan
@@ -56,7 +66,7 @@ from scenarios.sweep import SweepError, SweepSpec, load_spec
 
 __all__ = ["SweepFailed", "SweepInterrupted", "SweepReport", "run_sweep"]
 
-FORMAT = "desim-sweep/1"
+FORMAT = FORMATS["sweep"]
 
 
 class SweepInterrupted(Exception):
@@ -164,7 +174,7 @@ def _versions() -> tuple[dict[str, Any], dict[str, str]]:
     ):
         with contextlib.suppress(metadata.PackageNotFoundError):
             pkgs[name] = metadata.version(name)
-    return {"desim": own, "git": commit}, pkgs
+    return {"desim": own, "git": commit, "source": code_version()}, pkgs
 
 
 def _identity(plan: Plan) -> dict[str, Any]:
@@ -195,7 +205,9 @@ def _first_difference(a: Any, b: Any, where: str = "") -> str | None:
     return None
 
 
-def _prepare(out: Path, plan: Plan, source: str, resume: bool) -> dict[str, Any] | None:
+def _prepare(
+    out: Path, plan: Plan, source: str, resume: bool, existed: bool = True
+) -> dict[str, Any] | None:
     """Check ``out`` against the plan; returns its ``sweep.json`` if it holds this sweep."""
     meta_path = out / "sweep.json"
     if out.exists() and not out.is_dir():
@@ -212,10 +224,14 @@ def _prepare(out: Path, plan: Plan, source: str, resume: bool) -> dict[str, Any]
         if diff is not None:
             raise SweepError(f"{out}: holds a different sweep ({diff}); use another --out")
         return stored
-    if resume:
-        raise SweepError(f"--resume: {str(out)!r} holds no sweep.json to resume")
-    if out.is_dir() and any(out.iterdir()):
+    # A directory holding only what a start cut short leaves (the lock, this writer's
+    # temporaries, a plan without its sweep.json) is a sweep that never began: start it.
+    ours = {LOCK_NAME, "plan.parquet"}
+    foreign = [p for p in out.iterdir() if p.name not in ours] if out.is_dir() else []
+    if foreign:
         raise SweepError(f"--out {str(out)!r}: not empty and not a sweep dataset")
+    if resume and not existed:
+        raise SweepError(f"--resume: {str(out)!r} holds no sweep.json to resume")
     return None
 
 
@@ -257,23 +273,38 @@ def _write_metadata(out: Path, plan: Plan, source: str) -> None:
 
 
 def _complete_chunks(out: Path, plan: Plan) -> set[int]:
+    """Chunks whose manifest verifies (every shard present, sizes and SHA-256 as listed).
+
+    A chunk whose manifest does not verify (a shard deleted, truncated, altered or copied
+    over) is named on stderr and run again; a file in a table folder that is neither a
+    verified shard nor a planned chunk's leftover is refused: it is not ours to delete.
+    """
     names = {shard_name(c): c for c in range(plan.n_chunks)}
-    runs_dir = out / "runs"
-    if not runs_dir.is_dir():
-        return set()
-    return {names[p.stem] for p in runs_dir.glob("chunk-*.parquet") if p.stem in names}
+    try:
+        found = verify(out)
+    except DatasetError as exc:
+        raise SweepError(str(exc)) from None
+    for shard, why in sorted(found.bad.items()):
+        print(f"desim sweep: repairing: {why}; {shard} runs again", file=sys.stderr)
+    for path in found.stray:
+        if path.stem not in names or path.suffix != ".parquet":
+            raise SweepError(f"{path}: not a shard of this sweep; move it out of {out}")
+    for shard in found.manifests:
+        if shard not in names:
+            raise SweepError(f"{out / MANIFEST_DIR / shard}.json: not a chunk of this sweep")
+    return {names[s] for s in found.shards}
 
 
 def _drop_incomplete(out: Path, plan: Plan, complete: set[int]) -> None:
-    # Shards of a chunk whose `runs` shard is missing were cut short (e.g. SIGKILL between
-    # two tables): remove them so no reader sees events of runs the `runs` table lacks.
-    for table in TABLES:
-        d = out / table
-        if d.is_dir():
-            for p in d.glob("chunk-*.parquet"):
-                c = int(p.stem.split("-")[1]) if p.stem.split("-")[1].isdigit() else -1
-                if c not in complete:
-                    p.unlink(missing_ok=True)
+    # Shards of chunks not verified complete (cut short by a kill between two tables, or
+    # failing their manifest): removed, manifest first, so no reader sees a partial chunk.
+    for c in range(plan.n_chunks):
+        if c in complete:
+            continue
+        shard = shard_name(c)
+        (out / MANIFEST_DIR / f"{shard}.json").unlink(missing_ok=True)
+        for table in TABLES:
+            (out / table / f"{shard}.parquet").unlink(missing_ok=True)
 
 
 def _status_counts(out: Path, chunks: set[int]) -> tuple[dict[str, int], list[tuple[int, str]]]:
@@ -332,10 +363,74 @@ def run_sweep(
         raise SweepError(f"--limit must be >= 1, got {limit}")
     plan = make_plan(spec, where, label=source)
     out = Path(out)
-    stored = _prepare(out, plan, source, resume)
+    _check_name(spec.name)
+    if out.exists() and not out.is_dir():
+        raise SweepError(f"--out {str(out)!r}: exists and is not a directory")
+    existed = out.is_dir()
+    had_lock = (out / LOCK_NAME).exists()
+    try:
+        with writer_lock(out, f"desim sweep {source}"):
+            return _run_locked(
+                plan, spec, out, source, resume, limit, workers, scheduler, dask_local,
+                progress, t0, existed,
+            )  # fmt: skip
+    except DatasetError as exc:
+        raise SweepError(str(exc)) from None
+    except SweepError:
+        if not existed:  # refused before writing anything: leave no trace
+            _remove_if_only_lock(out)
+        elif not had_lock and not (out / "sweep.json").exists():
+            (out / LOCK_NAME).unlink(missing_ok=True)  # a directory that is not ours
+        raise
+
+
+def _write_or_fail(write: Callable[[], None]) -> None:
+    try:
+        write()
+    except WriteFailed as exc:
+        raise SweepFailed(f"{exc}; the directory stays resumable") from None
+
+
+def _check_name(name: str) -> None:
+    # The name labels files and directories (out/<name>): a path in it would escape them.
+    if "/" in name or "\\" in name or ".." in name or name.startswith(".") or "\0" in name:
+        raise SweepError(f"name={name!r}: may not contain '/', '\\', '..' or start with '.'")
+
+
+def _remove_if_only_lock(out: Path) -> None:
+    try:
+        if [p.name for p in out.iterdir()] == [LOCK_NAME]:
+            (out / LOCK_NAME).unlink()
+            out.rmdir()
+    except OSError:
+        pass
+
+
+def _run_locked(
+    plan: Plan,
+    spec: SweepSpec,
+    out: Path,
+    source: str,
+    resume: bool,
+    limit: int | None,
+    workers: int | None,
+    scheduler: str | None,
+    dask_local: int | None,
+    progress: bool,
+    t0: float,
+    existed: bool,
+) -> SweepReport:
+    """:func:`run_sweep` once ``out``'s writer lock is held."""
+    clean_temporaries(out)  # only this module's own names, and no writer but us is alive
+    stored = _prepare(out, plan, source, resume, existed)
     base, columns = plan.base, plan.columns
     if stored is not None:
         base, columns = _stored_base(out, stored)
+        if not (out / "plan.parquet").is_file():  # sweep.json matched: the plan is this one
+            print(f"desim sweep: repairing: {out / 'plan.parquet'} restored", file=sys.stderr)
+            _write_or_fail(
+                lambda: atomic_write_bytes(out / "plan.parquet", encode_table(plan.frame()))
+            )
     complete = _complete_chunks(out, plan) if stored is not None else set()
     todo = [c for c in range(plan.n_chunks) if c not in complete]
     if limit is not None:
@@ -346,12 +441,11 @@ def run_sweep(
             picked.append(c)
             n += len(plan.chunk_runs(c))
         todo = picked
+    if stored is None:
+        _write_or_fail(lambda: _write_metadata(out, plan, source))
+    _drop_incomplete(out, plan, complete)
     engine = make_engine(workers, scheduler, dask_local, len(todo)) if todo else InlineEngine()
     try:
-        if stored is None:
-            _write_metadata(out, plan, source)
-        clean_temporaries(out)
-        _drop_incomplete(out, plan, complete)
         counts, errors = _status_counts(out, complete)
         replay_dir = str(out.resolve())
         tasks = [
@@ -379,6 +473,17 @@ def run_sweep(
         wall_s=time.perf_counter() - t0,
         errors=tuple(sorted(errors)),
     )
+
+
+def _check_code(output: ChunkOutput, where: Callable[[], str]) -> None:
+    # A worker importing other code (a stale install on a Dask node, an edited checkout)
+    # computes other numbers under the same plan: its chunk must not enter the dataset.
+    if output.code != code_version():
+        raise SweepFailed(
+            f"a worker ran code {output.code}, this driver is {code_version()}: its chunk "
+            f"{output.chunk} is refused, nothing of it written; install the same desim on "
+            f"every worker; {where()}"
+        )
 
 
 def _drive(
@@ -429,8 +534,13 @@ def _drive(
                     raise SweepFailed(f"engine failed ({name}: {exc}); {where()}") from exc
                 if output is None:
                     break
+                _check_code(output, where)
                 with _signals_deferred():  # a stop request waits for the whole shard
-                    write_shard_bytes(out, shard_name(output.chunk), output.blobs)
+                    try:
+                        write_shard(out, shard_name(output.chunk), output.blobs, output.code)
+                    except WriteFailed as exc:
+                        engine.close(terminate=True)
+                        raise SweepFailed(f"{exc}; {where()}") from None
                     for status in output.statuses:
                         counts[status] = counts.get(status, 0) + 1
                     errors.extend(output.errors)

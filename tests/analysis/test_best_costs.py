@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -31,10 +33,12 @@ def _last_sample(states=("-", "-", "-")) -> pd.DataFrame:
 
 
 def test_run_problem_reads_which_vehicles_failed() -> None:
-    faults = (
-        "[{'vehicle': 0, 'kind': 'stuck', 'start': 0.0, 'end': None}, "
-        "{'vehicle': 1, 'kind': 'navigation', 'start': 1.0, 'end': 3.0}, "
-        "{'vehicle': 2, 'kind': 'total', 'start': 2.0, 'end': None}]"
+    faults = json.dumps(  # as the runs table stores it: JSON text
+        [
+            {"vehicle": 0, "kind": "stuck", "start": 0.0, "end": None},
+            {"vehicle": 1, "kind": "navigation", "start": 1.0, "end": 3.0},
+            {"vehicle": 2, "kind": "total", "start": 2.0, "end": None},
+        ]
     )
     prob = run_problem(_row(faults), _last_sample())
     assert prob.fixed.tolist() == [0] and prob.free.tolist() == [1] and prob.dead.tolist() == [2]
@@ -69,7 +73,7 @@ def test_never_worse_than_the_protocol_on_paper_scenarios(name: str) -> None:
 
 
 def test_run_best_costs_is_order_independent_and_reports_missing_data() -> None:
-    row = _row("[{'vehicle': 0, 'kind': 'stuck', 'start': 0.0, 'end': None}]")
+    row = _row('[{"vehicle": 0, "kind": "stuck", "start": 0.0, "end": null}]')
     runs = pd.DataFrame([row, row.copy().set_axis(row.index)])
     runs.loc[1, "run_id"] = 8
     ts = pd.concat([_last_sample(), _last_sample().assign(run_id=8, x=[0.2, 0.4, 0.9])])

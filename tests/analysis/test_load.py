@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -10,9 +11,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from analysis.load import Dataset, load, param_columns
+from analysis.load import Dataset, DatasetError, load, param_columns
+from desim.dataset import writer_lock
 from desim.engine import MESSAGE_COLUMNS
 from desim.recording import DETECTOR_COLUMNS
+from scenarios.dataset import encode_table, write_shard
 
 
 def _write(path: Path, table: pa.Table) -> None:
@@ -47,23 +50,30 @@ def _events_table(run_ids) -> pa.Table:
     )
 
 
+def _write_shard(d: Path, shard: str, runs: pa.Table | None, events: pa.Table) -> None:
+    blobs = {"events": encode_table(events)}
+    if runs is None:  # a shard cut short before its runs table and manifest
+        _write(d / "events" / f"{shard}.parquet", events)
+        return
+    write_shard(d, shard, {**blobs, "runs": encode_table(runs)})
+
+
 @pytest.fixture
-def sweep_dir(tmp_path: Path) -> Path:
-    """A sweep caught mid-write: two finished shards with different schemas, a third
-    run whose events are on disk but whose `runs` shard is not, writer temporaries, an
-    empty `detector` folder and no `messages` folder at all."""
+def sweep_dir(tmp_path: Path) -> Iterator[Path]:
+    """A dataset caught mid-write (its writer holds the lock): two finished shards with
+    different schemas, a third run whose events are on disk but whose `runs` shard and
+    manifest are not, writer temporaries, an empty `detector` folder and no `messages`
+    folder at all."""
     d = tmp_path / "sweep"
-    _write(d / "runs" / "run-000000.parquet", _runs_table([0], [0.0], [None]))
-    _write(
-        d / "runs" / "run-000001.parquet",
-        _runs_table([1], [0.1], [5], {"episodes_started": pa.array([2], pa.int64())}),
-    )
-    for r in (0, 1, 2):
-        _write(d / "events" / f"run-{r:06d}.parquet", _events_table([r, r]))
-    (d / "runs" / ".tmp-run-000002.parquet.4242").write_bytes(b"half a parquet file")
-    (d / "events" / ".tmp-run-000003.parquet.4242").write_bytes(b"PAR1 garbage")
-    (d / "detector").mkdir()
-    return d
+    with writer_lock(d, "test writer"):
+        _write_shard(d, "run-000000", _runs_table([0], [0.0], [None]), _events_table([0, 0]))
+        extra = {"episodes_started": pa.array([2], pa.int64())}
+        _write_shard(d, "run-000001", _runs_table([1], [0.1], [5], extra), _events_table([1, 1]))
+        _write_shard(d, "run-000002", None, _events_table([2, 2]))
+        (d / "runs" / ".tmp-run-000002.parquet.4242").write_bytes(b"half a parquet file")
+        (d / "events" / ".tmp-run-000003.parquet.4242").write_bytes(b"PAR1 garbage")
+        (d / "detector").mkdir()
+        yield d
 
 
 def test_sweep_being_written_loads_complete_runs_only(sweep_dir: Path) -> None:
@@ -73,9 +83,18 @@ def test_sweep_being_written_loads_complete_runs_only(sweep_dir: Path) -> None:
     # Schemas unified: the null-typed `fleet.count` of shard 0 and the extra column.
     assert ds.runs["fleet.count"].isna().tolist() == [True, False]
     assert ds.runs["episodes_started"].isna().tolist() == [True, False]
-    # Run 2 has events but no `runs` row yet: invisible, like the temporaries.
+    # Run 2 has events but no `runs` row or manifest yet: invisible, like the temporaries.
     assert sorted(ds.events["run_id"].unique().tolist()) == [0, 1]
     assert len(ds.events) == 4
+
+
+def test_an_unlisted_shard_without_a_live_writer_is_named(tmp_path: Path) -> None:
+    d = tmp_path / "ds"
+    _write_shard(d, "run-000000", _runs_table([0], [0.0], [None]), _events_table([0]))
+    assert load(d).runs["run_id"].tolist() == [0]
+    _write_shard(d, "run-000001", None, _events_table([1]))  # no writer holds the lock
+    with pytest.raises(DatasetError, match=r"events/run-000001\.parquet: not listed"):
+        load(d)
 
 
 def test_missing_and_empty_tables_have_the_engine_schema(sweep_dir: Path) -> None:

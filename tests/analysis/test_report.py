@@ -13,6 +13,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from analysis.report import write_report
+from tests.resealing import reseal
 
 _PROTOCOL_PREFIXES = (
     "episodes_",
@@ -86,9 +87,11 @@ def _augmented(src: Path, dst: Path) -> Path:
     err["error"] = "ValueError: <boom> & co"
     for c in ("final_cost", "no_help_final_cost"):
         err[c] = np.nan
-    pq.write_table(pa.Table.from_pandas(err, preserve_index=False), dst / "runs" / "x.parquet")
+    pq.write_table(
+        pa.Table.from_pandas(err, preserve_index=False), dst / "runs" / "run-000099.parquet"
+    )
     (dst / "runs" / ".tmp-run-000100.parquet.77").write_bytes(b"partial")
-    return dst
+    return reseal(dst)
 
 
 def test_report_with_protocol_columns_and_an_error(small_dataset: Path, tmp_path: Path) -> None:
@@ -117,6 +120,7 @@ def test_report_without_varying_parameters_shows_distributions(
         t = pq.read_table(f)
         old = [c for c in t.column_names if c.startswith(_PROTOCOL_PREFIXES)]
         pq.write_table(t.drop_columns(old), f)
+    reseal(d)
     text = write_report(d, tmp_path / "one.html").read_text(encoding="utf-8")
     assert "no parameter varies" in text
     assert "no protocol columns" in text and "no violations_&lt;property&gt; columns" in text

@@ -36,15 +36,15 @@ from scenarios.dataset import TABLES
 from scenarios.plan import make_plan
 from scenarios.sweep import load_spec
 
+from .conftest import PLANTED
 from .helpers import SPEC, TINY, read_table, write_spec
 
 # 6 runs (2 loss points x 3 replications), beacons on so the `messages` table is not empty.
 SMALL = {**SPEC, "set": [*TINY, "sensing.knowledge='beacons'"], "replications": 3}
-# fleet.margin = 0.6 validates but random placement cannot fit 3 vehicles that far from
-# every side of the unit square: runs 2 and 3 raise inside `simulate`.
+# fleet.margin = 0.061 plants a failure inside `simulate` (conftest.py): runs 2 and 3.
 FAILING = {
     "name": "failing", "base": "random", "set": TINY, "seed": 3, "replications": 2,
-    "baseline": False, "factors": {"fleet.margin": [0.05, 0.6, 0.1]},
+    "baseline": False, "factors": {"fleet.margin": [0.05, 0.061, 0.1]},
 }  # fmt: skip
 
 
@@ -163,13 +163,6 @@ def test_a_raising_run_becomes_an_error_row_with_a_replay_command_that_parses() 
     assert set(ok.names) - set(err.names)  # the outcome figures
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="an error row carries a `description` column that no ok row has: "
-    "chunks._run_one drops only name and seed from Scenario.flat(), while desim.engine "
-    "and scenarios.sweep treat name, seed and description as identity, not parameters "
-    "(FAILING, chunk 1: runs 2 and 3 add `description`)",
-)
 def test_an_error_row_has_no_column_an_ok_row_lacks() -> None:
     outs = [run_chunk(t) for t in _tasks(FAILING, chunk_size=2)[:2]]
     assert [o.statuses for o in outs] == [("ok", "ok"), ("error", "error")]
@@ -180,12 +173,12 @@ def test_an_error_row_has_no_column_an_ok_row_lacks() -> None:
 def test_a_raising_run_is_recorded_and_the_sweep_goes_on(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    # fleet.margin = 0.6 passes validation (any margin >= 0) but random placement cannot
-    # fit 3 vehicles 0.6 from every side of the unit square: simulate raises at run time.
+    # fleet.margin = 0.061 plants a failure inside `simulate` (conftest.py); it used to be
+    # a margin no random placement could fit (validation now refuses those up front).
     spec = write_spec(
         tmp_path,
         {"base": "random", "set": TINY, "seed": 3, "replications": 3, "baseline": False,
-         "factors": {"fleet.margin": [0.05, 0.6, 0.1]}},
+         "factors": {"fleet.margin": [0.05, 0.061, 0.1]}},
     )  # fmt: skip
     out = tmp_path / "ds"
     assert main(["sweep", str(spec), "--out", str(out), "--workers", "0", "--no-progress"]) == 1
@@ -193,11 +186,11 @@ def test_a_raising_run_is_recorded_and_the_sweep_goes_on(
     runs = read_table(out, "runs")
     assert list(runs["status"]) == ["ok"] * 3 + ["error"] * 3 + ["ok"] * 3
     bad = runs[runs["status"] == "error"]
-    assert bad["error"].str.startswith("ValueError: fleet.count=3: could not place").all()
-    assert bad["traceback"].str.contains("initial_positions").all()
+    assert bad["error"].str.startswith(f"ValueError: {PLANTED}").all()
+    assert bad["traceback"].str.contains("raise ValueError(PLANTED)", regex=False).all()
     assert bad["traceback"].str.contains("Traceback").all()
     assert list(bad["replay"]) == [f"desim replay {out.resolve()} {r}" for r in (3, 4, 5)]
-    assert (bad["fleet.margin"] == 0.6).all() and bad["event_digest"].isna().all()
+    assert (bad["fleet.margin"] == 0.061).all() and bad["event_digest"].isna().all()
     assert runs.loc[runs["status"] == "ok", "traceback"].isna().all()
     assert "error 3" in stdout and "desim replay" in stdout
     assert set(read_table(out, "events")["run_id"]) == {0, 1, 2, 6, 7, 8}

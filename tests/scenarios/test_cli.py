@@ -192,7 +192,8 @@ def test_run_writes_the_tables_of_the_scenario_the_python_api_runs(
     stdout = capsys.readouterr().out
     assert stdout.splitlines()[-1] == f"tables written to {out}/"
     files = sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
-    assert files == sorted(["scenario.json", *(f"{t}/run-000000.parquet" for t in TABLES)])
+    want = ["scenario.json", "run.json", ".desim.lock", "manifest/run-000000.json"]
+    assert files == sorted([*want, *(f"{t}/run-000000.parquet" for t in TABLES)])
     # scenario.json is the scenario as loaded, --set and --seed applied.
     scenario = load("paper-fig1", ["timing.duration=2"], seed=5)
     assert load_dict(json.loads((out / "scenario.json").read_text())) == scenario
@@ -340,17 +341,11 @@ def test_a_limited_sweep_prints_the_command_that_completes_it(tmp_path: Path, ca
     assert stdout.splitlines()[-1] == f"dataset written to {out}/"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="`desim sweep` prints an error run's replay hint as `desim replay {out} {id}` "
-    "without quoting: with a space in --out the printed command splits the directory "
-    "(the stored `replay` column and the resume hints are quoted)",
-)
 def test_the_replay_hint_of_an_error_run_survives_the_shell(tmp_path: Path, capsys) -> None:
     spec = write_spec(
         tmp_path,
         {"base": "random", "set": TINY, "seed": 3, "replications": 1, "baseline": False,
-         "factors": {"fleet.margin": [0.6]}},
+         "factors": {"fleet.margin": [0.061]}},
     )  # fmt: skip
     out = tmp_path / "my data"
     assert main(["sweep", str(spec), "--out", str(out), "--workers", "0", "--no-progress"]) == 1

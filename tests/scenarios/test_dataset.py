@@ -1,9 +1,9 @@
 """scenarios.dataset: atomic, idempotent Parquet and JSON writing (docs/architecture.md 4).
 
 A file appears whole or not at all (written to a ``.tmp-`` name, then renamed), a
-shard's `runs` table is written last (a chunk is complete iff its `runs` shard exists),
-writing a shard again overwrites it, and the two encodings (``write_shard`` for
-``desim run``, ``encode_table`` + ``write_shard_bytes`` for sweeps) hold the same frames.
+shard's `runs` table is written after the others and its manifest last (a shard is
+complete iff its manifest verifies), writing a shard again overwrites it, and frames or
+their encoded bytes (``desim run`` and sweeps) give the same files.
 """
 
 from __future__ import annotations
@@ -23,6 +23,7 @@ from hypothesis import strategies as st
 
 from analysis import load
 from analysis.load import TABLES as READER_TABLES
+from desim.dataset import MANIFEST_DIR, WriteFailed, verify
 from scenarios.dataset import (
     TABLES,
     atomic_write_bytes,
@@ -30,7 +31,6 @@ from scenarios.dataset import (
     encode_table,
     write_json,
     write_shard,
-    write_shard_bytes,
 )
 
 
@@ -64,8 +64,8 @@ class _ReplaceRecorder:
 
 
 def test_the_table_list_is_the_readers() -> None:
-    # Defined twice (analysis never imports scenarios): the two must not drift apart.
-    assert TABLES == READER_TABLES
+    # One definition (desim.dataset) for the writer and the reader.
+    assert TABLES is READER_TABLES
     assert TABLES[0] == "runs" and len(set(TABLES)) == len(TABLES)
 
 
@@ -80,26 +80,35 @@ def test_atomic_write_makes_parents_overwrites_and_leaves_no_temporary(tmp_path:
     assert _files(tmp_path) == ["a/b/file.bin"]
 
 
-def test_a_failed_write_keeps_the_old_file_and_only_leaves_a_temporary(
+def test_a_failed_write_keeps_the_old_file_names_the_path_and_leaves_nothing(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     path = tmp_path / "file.bin"
     atomic_write_bytes(path, b"old")
     monkeypatch.setattr(os, "replace", _ReplaceRecorder(fail_at=0))
-    with pytest.raises(OSError, match="disk full"):
+    with pytest.raises(WriteFailed, match=f"cannot write {path}") as err:
         atomic_write_bytes(path, b"new")
     monkeypatch.undo()
+    assert "\n" not in str(err.value)
     assert path.read_bytes() == b"old"  # never half a file
-    (tmp,) = [p for p in tmp_path.iterdir() if p != path]
-    assert tmp.name.startswith(".tmp-file.bin.")  # hidden from pyarrow readers
-    assert clean_temporaries(tmp_path) == 1
-    assert _files(tmp_path) == ["file.bin"]
+    assert _files(tmp_path) == ["file.bin"]  # and the temporary is gone
 
 
 def test_clean_temporaries_removes_only_temporaries(tmp_path: Path) -> None:
     assert clean_temporaries(tmp_path / "missing") == 0
-    keep = ["runs/chunk-000000.parquet", "sweep.json", "events/tmp-not-hidden.parquet"]
-    drop = ["runs/.tmp-chunk-000001.parquet.12", "events/deep/.tmp-x.99", ".tmp-sweep.json.3"]
+    keep = [
+        "runs/chunk-000000.parquet",
+        "sweep.json",
+        "events/tmp-not-hidden.parquet",
+        "events/deep/.tmp-x.99",
+        ".tmp-my-notes.txt",
+        "mine/.tmp-chunk-000001.parquet.12",
+    ]
+    drop = [
+        "runs/.tmp-chunk-000001.parquet.12",
+        ".tmp-sweep.json.3",
+        "manifest/.tmp-chunk-000002.json.7",
+    ]  # only the names this writer gives
     for name in keep + drop:
         (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / name).write_bytes(b"x")
@@ -139,61 +148,61 @@ def test_write_json_writes_paths_and_other_objects_as_text(tmp_path: Path) -> No
 
 
 @pytest.mark.parametrize("writer", ["frames", "bytes"])
-def test_runs_is_written_last_and_a_crash_before_it_leaves_no_runs_shard(
+def test_the_manifest_is_written_last_and_a_crash_before_it_leaves_no_complete_shard(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, writer: str
 ) -> None:
     frames = _frames()
+    blobs = {t: encode_table(f) for t, f in frames.items()}
 
     def write(out: Path) -> None:
-        if writer == "frames":
-            write_shard(out, "chunk-000000", frames)
-        else:
-            write_shard_bytes(out, "chunk-000000", {t: encode_table(f) for t, f in frames.items()})
+        write_shard(out, "chunk-000000", frames if writer == "frames" else blobs)
 
     rec = _ReplaceRecorder()
     monkeypatch.setattr(os, "replace", rec)
     write(tmp_path / "ok")
-    assert [p.parent.name for p in rec.targets][-1] == "runs"
-    assert sorted(p.parent.name for p in rec.targets) == sorted(TABLES)
-    for k in range(len(TABLES)):  # stop after k renames: the chunk is not complete
+    assert [p.parent.name for p in rec.targets][-2:] == ["runs", MANIFEST_DIR]
+    assert sorted(p.parent.name for p in rec.targets) == sorted([*TABLES, MANIFEST_DIR])
+    assert verify(tmp_path / "ok").shards == ("chunk-000000",)
+    for k in range(len(TABLES) + 1):  # stop after k renames: the chunk is not complete
         out = tmp_path / f"crash{k}"
         monkeypatch.setattr(os, "replace", _ReplaceRecorder(fail_at=k))
         with pytest.raises(OSError, match="disk full"):
             write(out)
-        assert not (out / "runs" / "chunk-000000.parquet").exists()
         monkeypatch.undo()
-        assert clean_temporaries(out) == 1 and len(_files(out)) == k
+        assert verify(out).shards == ()
+        assert clean_temporaries(out) == 0  # the writer removed its own temporary
+        assert len(_files(out)) == k
 
 
-def test_only_the_given_tables_are_written(tmp_path: Path) -> None:
+def test_only_the_given_tables_are_written_and_runs_is_required(tmp_path: Path) -> None:
     frames = _frames()
-    write_shard(tmp_path / "a", "run-000000", {"events": frames["events"]})
-    write_shard_bytes(tmp_path / "b", "run-000000", {"events": encode_table(frames["events"])})
-    for d in ("a", "b"):
-        assert _files(tmp_path / d) == ["events/run-000000.parquet"]
+    write_shard(tmp_path / "a", "run-000000", {"runs": frames["runs"], "events": frames["events"]})
+    assert _files(tmp_path / "a") == [
+        "events/run-000000.parquet", "manifest/run-000000.json", "runs/run-000000.parquet"
+    ]  # fmt: skip
+    with pytest.raises(ValueError, match="needs the runs table"):
+        write_shard(tmp_path / "b", "run-000000", {"events": frames["events"]})
 
 
-def test_the_two_encodings_hold_the_same_frames(tmp_path: Path) -> None:
+def test_frames_and_their_bytes_give_the_same_files(tmp_path: Path) -> None:
     frames = _frames(5)
     write_shard(tmp_path / "a", "chunk-000000", frames)
-    write_shard_bytes(
-        tmp_path / "b", "chunk-000000", {t: encode_table(f) for t, f in frames.items()}
-    )
+    write_shard(tmp_path / "b", "chunk-000000", {t: encode_table(f) for t, f in frames.items()})
     for table, df in frames.items():
-        a = pd.read_parquet(tmp_path / "a" / table / "chunk-000000.parquet")
-        b = pd.read_parquet(tmp_path / "b" / table / "chunk-000000.parquet")
-        pd.testing.assert_frame_equal(a, df)
-        pd.testing.assert_frame_equal(b, df)
+        a = tmp_path / "a" / table / "chunk-000000.parquet"
+        b = tmp_path / "b" / table / "chunk-000000.parquet"
+        assert a.read_bytes() == b.read_bytes()
+        pd.testing.assert_frame_equal(pd.read_parquet(a), df)
 
 
 def test_writing_a_shard_again_overwrites_it(tmp_path: Path) -> None:
     write_shard(tmp_path, "chunk-000000", _frames(3))
-    write_shard_bytes(tmp_path, "chunk-000001", {t: encode_table(f) for t, f in _frames(2).items()})
+    write_shard(tmp_path, "chunk-000001", {t: encode_table(f) for t, f in _frames(2).items()})
     write_shard(tmp_path, "chunk-000000", _frames(4, offset=10))
-    write_shard_bytes(
+    write_shard(
         tmp_path, "chunk-000001", {t: encode_table(f) for t, f in _frames(2, offset=20).items()}
     )
-    assert len(_files(tmp_path)) == 2 * len(TABLES)
+    assert len(_files(tmp_path)) == 2 * (len(TABLES) + 1)
     ds = load(tmp_path)  # the analysis reader sees the second writes only, each run once
     assert ds.runs["run_id"].tolist() == [10, 11, 12, 13, 20, 21]
     assert ds.events["run_id"].tolist() == [10, 11, 12, 13, 20, 21]

@@ -10,7 +10,7 @@ vacuous).
 
 from __future__ import annotations
 
-import ast
+import json
 
 import pandas as pd
 import pytest
@@ -40,7 +40,7 @@ def test_the_subset_is_a_fleet_under_many_concurrent_failures(robust):
     assert runs["n_vehicles"].min() >= 10 and runs["n_vehicles"].max() >= 30
     assert (runs["faults_injected"] >= 3).mean() > 0.5  # several vehicles fail per run
     # flapping (a vehicle failing twice or more) and helpers failing on the way
-    faults = runs["faults"].map(ast.literal_eval)  # stored as Python literals
+    faults = runs["faults"].map(json.loads)  # stored as JSON text
     flapping = faults.map(lambda fs: len({f["vehicle"] for f in fs}) < len(fs))
     helping = faults.map(lambda fs: any(f.get("trigger") == "waypoint" for f in fs))
     assert flapping.mean() > 0.2 and helping.mean() > 0.2

@@ -83,3 +83,27 @@ def test_apply_overrides_creates_tables() -> None:
     d: dict = {"a": {"x": 0}}
     assert apply_overrides(d, ["a.b.c=1"], "x") == {"a": {"x": 0, "b": {"c": 1}}}
     assert d == {"a": {"x": 0}}  # the input is not changed (only the path is copied)
+
+
+@pytest.mark.parametrize(
+    ("overrides", "words"),
+    [
+        # before: each validated, then failed or ran unbounded inside desim.simulate
+        (["network.outages=[{vehicle = 7, start = 0.0, end = 1.0}]"],
+         ["network.outages[0].vehicle=7 is not a vehicle of a fleet of 3"]),
+        (["navigation.d=1e300"], ["navigation.d=1e+300 is outside"]),
+        (["timing.duration=1e9"], ["timing.duration=1000000000.0", "MAX_EVENTS"]),
+        (["help='yes'"], ["help", "'yes'"]),
+        (["obstacles=[{center = [0.9, 0.9], radius = 0.2}]"], ["obstacles[0]", "outside"]),
+        (["seed=9223372036854775808"], ["seed", "MAX_SEED"]),
+    ],
+)  # fmt: skip
+def test_a_scenario_that_cannot_run_is_one_line_naming_the_source(
+    overrides: list[str], words: list[str]
+) -> None:
+    with pytest.raises(ScenarioError) as info:
+        load("paper-fig1", overrides)
+    msg = str(info.value)
+    assert "\n" not in msg and msg.startswith("paper-fig1: "), msg
+    for w in words:
+        assert w in msg, msg

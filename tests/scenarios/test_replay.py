@@ -10,10 +10,14 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from desim.dataset import DatasetError
 from desim.recording import event_lines
 from scenarios.cli import main
 from scenarios.replay import ReplayError, replay
 from scenarios.runner import run_sweep
+from tests.resealing import reseal
+
+from .conftest import PLANTED
 
 TINY = ["fleet.count=3", "timing.duration=3.0"]
 SPEC = {
@@ -25,8 +29,8 @@ SPEC = {
     "baseline": False,
     "chunk_size": 3,
     "recording": {"interval": 1.0},
-    # fleet.margin = 0.6 validates but cannot be placed: runs 4..7 raise at run time.
-    "factors": {"fleet.margin": [0.05, 0.6]},
+    # fleet.margin = 0.061 plants a failure (conftest.py): runs 4..7 raise at run time.
+    "factors": {"fleet.margin": [0.05, 0.061]},
     "swarm": {"features": ["faults", "noise"], "p": 0.7},
 }
 
@@ -64,7 +68,7 @@ def test_stored_runs_reproduce(dataset: Path, capsys: pytest.CaptureFixture[str]
 def test_an_error_run_reproduces_its_error(dataset: Path) -> None:
     report = replay(dataset, 5)
     assert report.ok and report.error is not None
-    assert report.error.startswith("ValueError: fleet.count=3: could not place")
+    assert report.error.startswith(f"ValueError: {PLANTED}")
     assert "reproduced the recorded error" in report.summary()
 
 
@@ -80,6 +84,12 @@ def test_a_tampered_event_is_the_first_divergence(
     ev.loc[rows[k], "t"] += 1e-12  # a change no summary figure would show
     ev.to_parquet(path, index=False)
     tampered = event_lines(ev.loc[rows].sort_values("seq"))
+    # The shard no longer matches its manifest: refused before anything is re-run.
+    assert main(["replay", str(copy), str(run_id)]) == 1
+    assert f"{path}: " in capsys.readouterr().err
+    # Manifests rewritten to match (an alteration that kept them consistent): the replay
+    # itself finds the first differing event.
+    reseal(copy)
     assert main(["replay", str(copy), str(run_id)]) == 1
     out = capsys.readouterr().out
     assert f"first differing event #{k}:" in out
@@ -92,13 +102,15 @@ def test_a_dropped_event_and_a_tampered_digest_diverge(copy: Path) -> None:
     ev = pd.read_parquet(path)
     last = ev[ev["run_id"] == 2]["seq"].max()
     ev[~((ev["run_id"] == 2) & (ev["seq"] == last))].to_parquet(path, index=False)
-    report = replay(copy, 2)
+    with pytest.raises(DatasetError, match="manifest"):
+        replay(copy, 2)
+    report = replay(reseal(copy), 2)
     assert not report.ok and "exists only in the replayed run" in report.divergence
     runs_path = _shard(copy, "runs", 0)
     runs = pd.read_parquet(runs_path)
     runs.loc[runs["run_id"] == 0, "event_digest"] = "0" * 64
     runs.to_parquet(runs_path, index=False)
-    report = replay(copy, 0)
+    report = replay(reseal(copy), 0)
     assert not report.ok
     assert "digest differs" in report.divergence and "0" * 64 in report.divergence
 

@@ -27,10 +27,10 @@ from scenarios.sweep import SweepError
 
 from .helpers import SPEC, read_table, write_spec
 
-# 8 runs in 4 chunks of 2; fleet.margin = 0.6 validates but cannot be placed, so runs
+# 8 runs in 4 chunks of 2; fleet.margin = 0.061 plants a failure (conftest.py), so runs
 # 2, 3, 6 and 7 (chunks 1 and 3) are error rows: a resume must count them too.
 MIXED = {**SPEC, "replications": 2, "chunk_size": 2,
-         "factors": {"network.loss": [0.0, 0.1], "fleet.margin": [0.05, 0.6]}}  # fmt: skip
+         "factors": {"network.loss": [0.0, 0.1], "fleet.margin": [0.05, 0.061]}}  # fmt: skip
 OVERRIDE = "fleet.max_speed=0.05"
 
 
@@ -39,10 +39,11 @@ def _counts(r: SweepReport) -> tuple:
 
 
 def _files(out: Path) -> dict[str, tuple[bytes, int]]:
+    """Every file's bytes and mtime, but the writer's lock (each writer stamps its pid)."""
     return {
         str(p.relative_to(out)): (p.read_bytes(), p.stat().st_mtime_ns)
         for p in sorted(out.rglob("*"))
-        if p.is_file()
+        if p.is_file() and p.name != ".desim.lock"
     }
 
 

@@ -156,7 +156,7 @@ def test_planned_runs_with_every_option_validate_and_run() -> None:
     for r in plan.runs:
         sc = build_scenario(plan.base, r.params, "run")
         assert any(f.trigger == "waypoint" for f in sc.faults)
-        assert "'trigger': 'waypoint'" in sc.flat()["faults"]
+        assert '"trigger": "waypoint"' in sc.flat()["faults"]
         res = simulate(sc, seed_sequence=run_seed_sequence(3, r.run_id), baseline=False)
         assert res.run["error"] is None
         kinds = set(res.events["kind"])
