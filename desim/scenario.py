@@ -61,6 +61,8 @@ __all__ = [
     "Scenario",
     "SensingConfig",
     "TimingConfig",
+    "placement_risk",
+    "placement_tries",
 ]
 
 # ------------------------------------------------------------------------------ bounds
@@ -577,10 +579,11 @@ class Scenario(_Frozen):
         if pairs.shape[1]:
             gap = shapely.distance(centres[pairs[0]], centres[pairs[1]])
             gap = gap - radii[pairs[0]] - radii[pairs[1]]
-            bad = np.flatnonzero(gap < -tol)
-            if len(bad):
-                a, b = (int(x) for x in pairs[:, bad[np.argmin(pairs[0, bad] * len(radii)
-                                                                + pairs[1, bad])]])  # fmt: skip
+            overlapping = sorted(
+                (int(i), int(j)) for i, j in pairs[:, gap < -tol].T
+            )  # the first pair in index order
+            if overlapping:
+                a, b = overlapping[0]
                 oa, ob = self.obstacles[a], self.obstacles[b]
                 raise ValueError(
                     f"obstacles[{a}] (center={oa.center}, radius={oa.radius}) and "

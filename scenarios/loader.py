@@ -1,10 +1,12 @@
 """Scenario loading: built-in names or TOML files, ``--set`` overrides, one-line errors.
 
 A scenario is a TOML document validated into :class:`desim.scenario.Scenario`.  Any
-problem (unknown key, wrong type, negative period, a vehicle outside the region or
-inside an obstacle, a malformed override) raises :class:`ScenarioError`, whose message
-is one line naming the source, the field and the offending value; the CLI prints it and
-exits with status 2 before anything is written.
+problem (unknown key, wrong type, a string for a number, negative period, a vehicle
+outside the region or inside an obstacle, an id past the fleet, a run beyond the work
+bounds, a random placement that cannot fit, a malformed override) raises
+:class:`ScenarioError`, whose message is one line naming the source, the field and the
+offending value; the CLI prints it and exits with status 2 before anything is
+simulated or written.
 """
 
 from __future__ import annotations
