@@ -17,21 +17,11 @@ from desim.navigation import (
     eta_gradient,
 )
 
-CFG = NavigationConfig()
-K, D = CFG.k, CFG.d
-SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
-NONE_C, NONE_R = np.empty((0, 2)), np.empty(0)
-# A wall of two touching discs (they meet at (0.5, 0.5)): a concave crevice, a real trap.
-WALL_C, WALL_R = np.array([[0.5, 0.44], [0.5, 0.56]]), np.array([0.06, 0.06])
+from .test_navigation import CFG, NONE_C, NONE_R, SQUARE, WALL_C, WALL_R, D, K, clearance
 
 
 def fine(config: NavigationConfig, step: float) -> NavigationConfig:
     return config.model_copy(update={"step": step, "max_steps": 10**6})
-
-
-def clearance(points: np.ndarray, c: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """Clearance of every point to every disc, shape (s, o)."""
-    return np.hypot(points[:, None, 0] - c[None, :, 0], points[:, None, 1] - c[None, :, 1]) - r
 
 
 def segment_clearance(points: np.ndarray, c: np.ndarray, r: np.ndarray) -> float:

@@ -13,15 +13,7 @@ from desim.rng import run_seed_sequence
 from desim.vehicles import Plans, advance_single_integrator, step_single_integrator
 from scenarios import load
 
-
-def _plans(rng: np.random.Generator, n: int) -> tuple[np.ndarray, Plans]:
-    pos = rng.uniform(0, 1, (n, 2))
-    plans = Plans(n)
-    for i in range(n):
-        k = int(rng.integers(1, 6))  # polylines of 1-5 segments, some very short
-        pts = np.vstack([pos[i], pos[i] + np.cumsum(rng.normal(0, 0.02, (k, 2)), axis=0)])
-        plans.set(i, pts)
-    return pos, plans
+from .test_vehicles import _plans
 
 
 @pytest.mark.parametrize("n", [1, 3, 12, 13, 40])  # scalar path up to 12, arrays above
