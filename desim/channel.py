@@ -58,6 +58,7 @@ from simpy.resources.store import StoreGet
 
 from desim.latency import latency_sampler
 from desim.network import FATES, NetworkConfig, max_vehicle
+from desim.tables import MESSAGE_COLUMNS
 
 __all__ = ["Channel", "ChannelStatistics", "Envelope", "receive"]
 
@@ -142,7 +143,7 @@ _make_envelope = _envelope_factory()
 
 # Column indices of a record (send-time tuple + t_deliver + fate).
 _ID, _COPY, _EPISODE, _KIND, _SRC, _DST, _TSEND, _TDELIVER, _FATE = range(9)
-_COLUMNS = ("message_id", "copy", "episode", "kind", "src", "dst", "t_send", "t_deliver", "fate")
+_COLUMNS = tuple(c for c in MESSAGE_COLUMNS if c != "run_id")  # the record's field order
 _BLOCK = 512  # rows of draws fetched from the generator at once
 _WIDTH = 11  # per message: 9 uniforms + 2 normals (see _transmit)
 
@@ -183,7 +184,7 @@ class Channel:
         *,
         positions: Callable[[], np.ndarray] | None = None,
         alive: Callable[[int], bool] | None = None,
-        run_id: str | int = 0,
+        run_id: int = 0,
     ) -> None:
         if not isinstance(config, NetworkConfig):
             raise TypeError(f"config must be a NetworkConfig, got {type(config).__name__}")
@@ -305,18 +306,11 @@ class Channel:
         """:meth:`records` as a DataFrame with nullable ``episode`` and ``t_deliver``."""
         cols: list[Any] = list(zip(*self._meta, strict=True)) if self._meta else [()] * 7
         cols += [self._tdeliver, self._fate]
+        cols = [[self.run_id] * len(self._meta), *cols]
         return pd.DataFrame(
             {
-                "run_id": pd.Series([self.run_id] * len(self._meta)),
-                "message_id": pd.Series(cols[_ID], dtype="int64"),
-                "copy": pd.Series(cols[_COPY], dtype="int8"),
-                "episode": pd.Series(cols[_EPISODE], dtype="Int64"),
-                "kind": pd.Series(cols[_KIND], dtype="string"),
-                "src": pd.Series(cols[_SRC], dtype="int32"),
-                "dst": pd.Series(cols[_DST], dtype="int32"),
-                "t_send": pd.Series(cols[_TSEND], dtype="float64"),
-                "t_deliver": pd.Series(cols[_TDELIVER], dtype="Float64"),
-                "fate": pd.Series(cols[_FATE], dtype="string"),
+                name: pd.Series(values, dtype=dtype)
+                for (name, dtype), values in zip(MESSAGE_COLUMNS.items(), cols, strict=True)
             }
         )
 

@@ -13,8 +13,9 @@ A shard's manifest lists, per table, the row count, the byte size and the SHA-25
 file, the run ids it holds and the code version (:func:`code_version`) that computed it.
 :func:`verify` checks a directory against its manifests: a shard missing, truncated,
 copied over another or altered, a stray file, a plan that is gone, or a format this code
-does not read is a :class:`DatasetError` naming the file.  Writers and readers share these
-definitions; nothing else in the code knows where a table lives.
+does not read is a :class:`DatasetError` naming the file.  The tables themselves (columns,
+types, sort keys) are :mod:`desim.tables`'s; nothing else in the code knows where a table
+lives.
 
 Only one process writes a dataset at a time: :func:`writer_lock` holds an exclusive
 ``flock`` on ``DIR/.desim.lock`` for the writer's whole life.  The kernel releases it when
@@ -40,6 +41,8 @@ from typing import Any
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from desim.tables import SORT_KEYS, TABLES, columns
+
 __all__ = [
     "FORMATS",
     "LOCK_NAME",
@@ -58,40 +61,12 @@ __all__ = [
     "writer_lock",
 ]
 
-TABLES = ("runs", "events", "timeseries", "detector", "messages")
 MANIFEST_DIR = "manifest"
 LOCK_NAME = ".desim.lock"
 #: The format this code writes and reads, by kind (``sweep.json`` / ``run.json`` "format").
 #: Version 2 added the manifests; a version-1 dataset has nothing to verify against.
 FORMATS = {"sweep": "desim-sweep/2", "run": "desim-run/2"}
 _SHARD = re.compile(r"^(chunk|run)-\d{6}$")
-#: The order every reader returns a table in (the writer's shards come in file order).
-SORT_KEYS: dict[str, tuple[str, ...]] = {
-    "runs": ("run_id",),
-    "events": ("run_id", "seq"),
-    "timeseries": ("run_id", "t", "vehicle"),
-    "detector": ("run_id", "t", "vehicle"),
-    "messages": ("run_id", "message_id", "copy"),
-}
-#: The columns every `runs` row has whatever the scenario (its outcome columns depend on
-#: the scenario and the engine: ``scenarios.chunks.RUN_COLUMNS`` types a sweep's).
-RUN_KEY_COLUMNS = {"run_id": "int64", "seed": "int64", "status": "string", "scenario": "string"}
-
-
-def columns(table: str) -> dict[str, str]:
-    """The fixed columns of ``table`` and their pandas dtypes (what an empty table has).
-
-    Defined by their producers (:mod:`desim.recording` for events, timeseries and
-    detector samples, :mod:`desim.engine` for messages) and gathered here, so a reader
-    and the writer agree on them.
-    """
-    from desim.engine import MESSAGE_COLUMNS
-    from desim.recording import DETECTOR_COLUMNS, EVENT_COLUMNS, TIMESERIES_COLUMNS
-
-    return dict({
-        "runs": RUN_KEY_COLUMNS, "events": EVENT_COLUMNS, "timeseries": TIMESERIES_COLUMNS,
-        "detector": DETECTOR_COLUMNS, "messages": MESSAGE_COLUMNS,
-    }[table])  # fmt: skip
 
 
 class DatasetError(ValueError):

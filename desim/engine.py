@@ -14,12 +14,14 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
 
 from desim import agents
 from desim.outcomes import monitor_outcomes, run_outcomes
 from desim.recording import event_digest
 from desim.rng import Streams, run_seed_sequence
 from desim.scenario import Scenario
+from desim.tables import empty, runs_table
 from desim.world import World
 from protocol.invariants import MONITORED
 
@@ -48,6 +50,12 @@ class RunResult:
             "detector": self.detector,
             "messages": self.messages,
         }
+
+    def shard(self) -> dict[str, pd.DataFrame | pa.Table]:
+        """The tables as a dataset stores them: ``runs`` with the fixed schema
+        (:func:`desim.tables.runs_table`), the same as a sweep's."""
+        row = {k: _flat_value(v) for k, v in self.run.items()}
+        return {**self.tables(), "runs": runs_table([row])}
 
 
 def _flat_value(value: object) -> object:
@@ -174,22 +182,7 @@ def no_help_final_cost(scenario: Scenario, seq: np.random.SeedSequence, run_id: 
     return float(world.tessellation().total_cost)
 
 
-#: The `messages` table's columns (as written by ``Channel.records_frame``).
-MESSAGE_COLUMNS = {
-    "run_id": "int64",
-    "message_id": "int64",
-    "copy": "int8",
-    "episode": "Int64",
-    "kind": "string",
-    "src": "int32",
-    "dst": "int32",
-    "t_send": "float64",
-    "t_deliver": "Float64",
-    "fate": "string",
-}
-
-
-_EMPTY_MESSAGES = pd.DataFrame({c: pd.Series(dtype=t) for c, t in MESSAGE_COLUMNS.items()})
+_EMPTY_MESSAGES = empty("messages")
 
 
 def _empty_messages(run_id: int) -> pd.DataFrame:

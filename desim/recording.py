@@ -21,51 +21,13 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from desim.tables import DETECTOR_COLUMNS, EVENT_COLUMNS, TIMESERIES_COLUMNS
+
 __all__ = [
-    "DETECTOR_COLUMNS",
-    "EVENT_COLUMNS",
-    "TIMESERIES_COLUMNS",
     "Recorder",
     "event_digest",
     "event_lines",
 ]
-
-EVENT_COLUMNS: dict[str, str] = {
-    "run_id": "int64",
-    "seq": "int64",
-    "t": "float64",
-    "vehicle": "int64",
-    "kind": "string",
-    "role": "string",
-    "from_state": "string",
-    "to_state": "string",
-    "trigger": "string",
-    "episode": "Int64",
-    "peer": "Int64",
-    "detail": "string",
-}
-TIMESERIES_COLUMNS: dict[str, str] = {
-    "run_id": "int64",
-    "t": "float64",
-    "vehicle": "int64",
-    "x": "float64",
-    "y": "float64",
-    "heading": "float64",
-    "goal_x": "float64",
-    "goal_y": "float64",
-    "cost_share": "float64",
-    "cost": "float64",
-    "state": "string",
-}
-DETECTOR_COLUMNS: dict[str, str] = {
-    "run_id": "int64",
-    "t": "float64",
-    "vehicle": "int64",
-    "distance": "float64",
-    "k": "Int64",
-    "p_value": "float64",
-    "faulty": "bool",
-}
 
 
 def _column(values: tuple, dtype: str) -> object:

@@ -10,7 +10,6 @@ writes (:mod:`scenarios.runner`).  The execution engines are in :mod:`scenarios.
 
 from __future__ import annotations
 
-import json
 import os
 import shlex
 import signal
@@ -21,16 +20,14 @@ from dataclasses import dataclass
 from typing import Any
 
 import pandas as pd
-import pyarrow as pa
 
-from desim.dataset import TABLES, code_version, columns
-from desim.network import FINAL_FATES
+from desim.dataset import code_version
+from desim.tables import TABLES, empty, runs_table
 from scenarios.dataset import encode_table
 from scenarios.plan import PlannedRun
 from scenarios.sweep import build_scenario
 
 __all__ = [
-    "RUN_COLUMNS",
     "ChunkOutput",
     "ChunkTask",
     "run_chunk",
@@ -39,39 +36,7 @@ __all__ = [
     "worker_init",
 ]
 
-_STR = pa.large_string()  # what pandas' "string" dtype becomes, so shards agree
-#: `runs` columns the engine and the runner produce, with fixed types: error rows (mostly
-#: nulls) and empty lists must not change a shard's schema.
-RUN_COLUMNS: dict[str, pa.DataType] = {
-    "run_id": pa.int64(),
-    "point": pa.int64(),
-    "replicate": pa.int64(),
-    "seed": pa.int64(),
-    "status": _STR,
-    "scenario": _STR,
-    "n_vehicles": pa.int64(),
-    "help": pa.bool_(),
-    "initial_cost": pa.float64(),
-    "final_cost": pa.float64(),
-    "no_help_final_cost": pa.float64(),
-    "faults_injected": pa.int64(),
-    "detection_latencies": pa.list_(pa.float64()),
-    "detection_latency_mean": pa.float64(),
-    "detection_latency_max": pa.float64(),
-    "detections": pa.int64(),
-    "false_alarms": pa.int64(),
-    "missed_detections": pa.int64(),
-    **{f"messages_{fate}": pa.int64() for fate in (*FINAL_FATES, "sent")},
-    "event_digest": _STR,
-    "n_events": pa.int64(),
-    "wall_s": pa.float64(),
-    "error": _STR,
-    "traceback": _STR,
-    "replay": _STR,
-    "swarm": _STR,
-}
 _ORPHAN_POLL_S = 0.5  # how soon an orphaned worker notices
-_TAGS = {"bool": pa.bool_(), "int64": pa.int64(), "float64": pa.float64(), "string": _STR}
 
 
 @dataclass(frozen=True)
@@ -165,57 +130,6 @@ def _run_one(task: ChunkTask, pr: PlannedRun) -> tuple[dict[str, Any], dict | No
     return row, tables
 
 
-def _coerce(value: Any, typ: pa.DataType) -> Any:
-    if value is None:
-        return None
-    if typ == _STR and not isinstance(value, str):
-        # Nested parameters (fault lists, partitions, a burst table) as JSON text, which
-        # every Parquet reader can parse (a Python repr is readable by Python only).
-        return json.dumps(value, sort_keys=True, default=str)
-    if typ == pa.int64() and isinstance(value, float):
-        return int(value) if value.is_integer() else None
-    return value
-
-
-def _infer(values: list[Any]) -> pa.DataType:
-    kinds = {type(v) for v in values if v is not None}
-    if kinds <= {bool}:
-        return pa.bool_() if kinds else _STR
-    if kinds <= {int}:
-        return pa.int64()
-    if kinds <= {int, float}:
-        return pa.float64()
-    if kinds <= {list}:
-        return pa.list_(pa.float64())
-    return _STR
-
-
-def runs_table(rows: list[dict[str, Any]], columns: tuple[tuple[str, str], ...]) -> pa.Table:
-    """The `runs` shard with the fixed schema: known columns, then the plan's parameters.
-
-    Columns unknown to :data:`RUN_COLUMNS` and to the plan (figures a newer engine adds)
-    are appended, sorted, with a type inferred from this chunk's values.
-    """
-    params = {k: _TAGS[t] for k, t in columns if k not in RUN_COLUMNS}
-    schema: dict[str, pa.DataType] = dict(RUN_COLUMNS)
-    extra = sorted({k for r in rows for k in r} - schema.keys() - params.keys())
-    for k in extra:
-        schema[k] = _infer([r.get(k) for r in rows])
-    schema |= params
-    arrays = []
-    for name, typ in schema.items():
-        values = [_coerce(r.get(name), typ) for r in rows]
-        try:
-            arrays.append(pa.array(values, type=typ))
-        except (pa.ArrowInvalid, pa.ArrowTypeError, OverflowError):
-            arrays.append(pa.array([None if v is None else str(v) for v in values], type=_STR))
-    return pa.Table.from_arrays(arrays, names=list(schema))
-
-
-def _empty(table: str) -> pd.DataFrame:
-    return pd.DataFrame({c: pd.Series(dtype=t) for c, t in columns(table).items()})
-
-
 def run_chunk(task: ChunkTask) -> ChunkOutput:
     """Run one chunk's runs in order and encode its shard (the worker's whole job)."""
     t0 = time.perf_counter()
@@ -229,7 +143,7 @@ def run_chunk(task: ChunkTask) -> ChunkOutput:
                 if len(tables[name]):
                     frames.append(tables[name])
     blobs = {
-        name: encode_table(pd.concat(frames, ignore_index=True) if frames else _empty(name))
+        name: encode_table(pd.concat(frames, ignore_index=True) if frames else empty(name))
         for name, frames in parts.items()
     }
     blobs["runs"] = encode_table(runs_table(rows, task.columns))

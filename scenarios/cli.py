@@ -55,7 +55,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         with writer_lock(out, f"desim run {scenario.name}"):
             _check_run_out(out)  # again, now that no other writer can change it
             clean_temporaries(out)
-            write_shard(out, "run-000000", result.tables())
+            write_shard(out, "run-000000", result.shard())
             write_json(out / "scenario.json", scenario.model_dump(mode="json"))
             write_json(out / "run.json", {"format": FORMATS["run"], "name": scenario.name})
     except DatasetInUse as exc:

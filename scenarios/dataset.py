@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import os
 import re
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -101,10 +102,10 @@ def encode_table(table: pd.DataFrame | pa.Table) -> bytes:
 def write_shard(
     out: Path,
     shard: str,
-    tables: dict[str, pd.DataFrame] | dict[str, bytes],
+    tables: Mapping[str, pd.DataFrame | pa.Table | bytes],
     code: str | None = None,
 ) -> dict[str, Any]:
-    """Write one shard's tables (frames or encoded bytes), ``runs`` last, then its manifest.
+    """Write one shard's tables (frames, Arrow tables or bytes), ``runs`` last, then its manifest.
 
     ``code``: the code version that computed the tables (a sweep passes its worker's;
     default this process's).  Returns the manifest.

@@ -28,9 +28,10 @@ import pyarrow.parquet as pq
 
 from desim.dataset import MANIFEST_DIR, DatasetError, verify
 from desim.engine import RunResult, simulate
-from desim.recording import EVENT_COLUMNS, event_lines
+from desim.recording import event_lines
 from desim.rng import run_seed_sequence
 from desim.scenario import Scenario
+from desim.tables import EVENT_COLUMNS
 from scenarios.loader import ScenarioError, load_dict
 from scenarios.sweep import build_scenario
 

@@ -31,6 +31,6 @@ def small_dataset(tmp_path_factory) -> Path:
     for noise in (0.0, 0.02):
         for seed in (0, 1):
             result = simulate(random_scenario(seed, noise), run_id=rid)
-            write_shard(out, f"run-{rid:06d}", result.tables())
+            write_shard(out, f"run-{rid:06d}", result.shard())
             rid += 1
     return out

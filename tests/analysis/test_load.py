@@ -13,8 +13,7 @@ import pytest
 
 from analysis.load import Dataset, DatasetError, load, param_columns
 from desim.dataset import writer_lock
-from desim.engine import MESSAGE_COLUMNS
-from desim.recording import DETECTOR_COLUMNS
+from desim.tables import DETECTOR_COLUMNS, MESSAGE_COLUMNS
 from scenarios.dataset import encode_table, write_shard
 
 

@@ -607,7 +607,7 @@ def test_a_partition_does_not_shift_other_messages_draws():
 
 
 def test_records_frame_and_statistics():
-    env, ch = make(NetworkConfig(), n=3, run_id="r7")
+    env, ch = make(NetworkConfig(), n=3, run_id=7)
     ch.send(0, 1, Ping(4))
     ch.broadcast(2, "hello")
     frame = ch.records_frame()

@@ -7,9 +7,9 @@ import math
 import pandas as pd
 import pytest
 
-from desim.engine import MESSAGE_COLUMNS
 from desim.outcomes import detection_outcomes, protocol_outcomes
 from desim.recording import Recorder
+from desim.tables import MESSAGE_COLUMNS
 
 WINDOW = 2.0  # detector look-back (N + 1) * period
 

@@ -6,7 +6,8 @@ import math
 
 import numpy as np
 
-from desim.recording import EVENT_COLUMNS, Recorder, event_digest, event_lines
+from desim.recording import Recorder, event_digest, event_lines
+from desim.tables import EVENT_COLUMNS
 
 
 def _recorder() -> Recorder:

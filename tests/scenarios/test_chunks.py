@@ -22,8 +22,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from desim.tables import RUN_COLUMNS
 from scenarios.chunks import (
-    RUN_COLUMNS,
     ChunkOutput,
     ChunkTask,
     run_chunk,
