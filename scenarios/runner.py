@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
+import os
 import shlex
 import signal
 import subprocess
@@ -34,7 +36,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import metadata
 from pathlib import Path
 from typing import Any
@@ -344,7 +346,9 @@ def run_sweep(
     workers : local processes (default: the usable cores; 0 runs in this process).
     scheduler, dask_local : run on Dask (an existing scheduler, or N loopback workers).
     resume : require ``out`` to hold this sweep already (it is resumed either way).
-    limit : run only the first missing chunks covering at least ``limit`` runs.
+    limit : run only the first missing chunks covering at least ``limit`` runs (about
+        ``limit``: a new, automatically sized sweep gets chunks small enough to spread
+        them over every worker, see :func:`_auto_sized`).
 
     Raises
     ------
@@ -368,6 +372,8 @@ def run_sweep(
         raise SweepError(f"--out {str(out)!r}: exists and is not a directory")
     existed = out.is_dir()
     had_lock = (out / LOCK_NAME).exists()
+    if spec.chunk_size is None:
+        plan = _auto_sized(plan, out, limit, _worker_count(workers, dask_local))
     try:
         with writer_lock(out, f"desim sweep {source}"):
             return _run_locked(
@@ -382,6 +388,42 @@ def run_sweep(
         elif not had_lock and not (out / "sweep.json").exists():
             (out / LOCK_NAME).unlink(missing_ok=True)  # a directory that is not ours
         raise
+
+
+def _worker_count(workers: int | None, dask_local: int | None) -> int:
+    """How many workers a sweep will have, as far as the driver can tell before starting
+    them (a remote scheduler's are unknown: this machine's cores stand in)."""
+    if dask_local is not None:
+        return max(1, dask_local)
+    if workers is not None:
+        return max(1, workers)
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else 1
+
+
+def _auto_sized(plan: Plan, out: Path, limit: int | None, n_workers: int) -> Plan:
+    """The plan with the chunk size an automatically sized sweep uses in ``out``.
+
+    The chunk size only cuts the plan into units of work, but a directory's chunks must
+    keep one size for resume to find them: a sweep already in ``out`` keeps its own.  A
+    new one started with ``--limit K`` gets chunks small enough that the K runs spread
+    over every worker (two chunks each), so it runs about K runs, not one large chunk.
+    """
+    stored = _stored_chunk_size(out)
+    if stored is not None:
+        size = stored
+    elif limit is not None:
+        size = min(plan.chunk_size, max(1, math.ceil(limit / (2 * n_workers))))
+    else:
+        return plan
+    return replace(plan, chunk_size=size)
+
+
+def _stored_chunk_size(out: Path) -> int | None:
+    try:
+        size = json.loads((out / "sweep.json").read_text()).get("chunk_size")
+    except (OSError, ValueError, AttributeError):
+        return None  # no sweep, or one _prepare will name as unreadable
+    return size if type(size) is int and size >= 1 else None
 
 
 def _write_or_fail(write: Callable[[], None]) -> None:
@@ -441,6 +483,12 @@ def _run_locked(
             picked.append(c)
             n += len(plan.chunk_runs(c))
         todo = picked
+        if n > 2 * limit:  # whole chunks are the unit of work and of resume
+            print(
+                f"desim sweep: --limit {limit}: running {n} runs, whole chunks of "
+                f"{plan.chunk_size} (this directory's chunk size)",
+                file=sys.stderr,
+            )
     if stored is None:
         _write_or_fail(lambda: _write_metadata(out, plan, source))
     _drop_incomplete(out, plan, complete)

@@ -263,3 +263,61 @@ def test_an_out_that_is_a_file_or_a_bad_limit_is_refused(tmp_path: Path) -> None
     with pytest.raises(SweepError, match="--limit must be >= 1, got 0"):
         run_sweep(MIXED, tmp_path / "ds", workers=0, limit=0, progress=False)
     assert not (tmp_path / "ds").exists()
+
+
+# A cheap sweep whose automatic chunks hold many runs (the cost model: 0.1 s of
+# simulated time a run), so a limit smaller than a chunk shows whether it is honoured.
+CHEAP = {**SPEC, "set": [*SPEC["set"], "timing.duration=0.1"], "replications": 400}
+
+
+def _cheap_plan() -> tuple[int, int]:
+    """(planned runs, automatic chunk size) of :data:`CHEAP`."""
+    from scenarios.plan import make_plan
+    from scenarios.sweep import load_spec
+
+    plan = make_plan(load_spec(CHEAP)[0])
+    return plan.planned, plan.chunk_size
+
+
+def test_a_limit_on_a_new_sweep_runs_about_that_many_runs_on_every_worker(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    assert _cheap_plan()[1] >= 20  # else this test shows nothing
+    one = run_sweep(CHEAP, tmp_path / "one", workers=0, limit=1, progress=False)
+    assert (one.ran, one.complete) == (1, 1)
+    sizes: list[int] = []
+    real = runner.make_engine
+
+    def engine(workers, scheduler, dask_local, n_tasks):  # what 2 local workers would get
+        sizes.append(n_tasks)
+        return InlineEngine()
+
+    monkeypatch.setattr(runner, "make_engine", engine)
+    ten = run_sweep(CHEAP, tmp_path / "ten", workers=2, limit=10, progress=False)
+    assert 10 <= ten.ran <= 12 and sizes == [4]  # chunks of 3: two for each worker
+    assert json.loads((tmp_path / "ten" / "sweep.json").read_text())["chunk_size"] == 3
+    monkeypatch.setattr(runner, "make_engine", real)
+
+
+def test_a_sweep_started_with_a_limit_keeps_its_chunk_size_to_the_end(tmp_path: Path) -> None:
+    out, small = tmp_path / "ds", {**CHEAP, "replications": 40}  # 80 runs
+    run_sweep(small, out, workers=0, limit=5, progress=False)
+    rest = run_sweep(small, out, workers=0, progress=False)  # no limit: the same chunks
+    assert (rest.complete, rest.remaining, rest.ran) == (80, 0, 74)  # 6 ran first
+    assert json.loads((out / "sweep.json").read_text())["chunk_size"] == 3
+    again = run_sweep(small, out, workers=0, progress=False, resume=True)
+    assert again.ran == 0 and again.complete == 80
+
+
+def test_a_limit_below_an_existing_chunk_size_says_it_runs_whole_chunks(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "ds"
+    size = _cheap_plan()[1]
+    first = run_sweep(CHEAP, out, workers=0, limit=2 * size, progress=False)  # 2 chunks
+    assert first.ran == 2 * size
+    capsys.readouterr()
+    second = run_sweep(CHEAP, out, workers=0, limit=1, progress=False)
+    assert second.ran == size and second.complete == 3 * size
+    err = capsys.readouterr().err
+    assert f"--limit 1: running {size} runs, whole chunks of {size}" in err
