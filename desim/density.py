@@ -190,7 +190,8 @@ class GaussianMixture:
             if abs(s[0, 1] - s[1, 0]) > 1e-12 * max(abs(s[0, 0]), abs(s[1, 1]), 1e-300):
                 raise ValueError(f"covariances[{k}] must be symmetric, got {s.tolist()}")
             a, b, dd = s[0, 0], 0.5 * (s[0, 1] + s[1, 0]), s[1, 1]
-            if a <= 0 or a * dd - b * b <= 1e-14 * a * dd:
+            # det / (a dd) = 1 - r^2 with r the correlation: no overflow for huge entries
+            if a <= 0 or dd <= 0 or 1.0 - (b / math.sqrt(a) / math.sqrt(dd)) ** 2 <= 1e-14:
                 raise ValueError(f"covariances[{k}] must be positive definite, got {s.tolist()}")
             l00 = math.sqrt(a)
             l10 = b / l00

@@ -29,6 +29,7 @@ from desim.flow import FlowPath, flow_core, region_edges
 from desim.geometry import voronoi_cell
 from desim.motion import plan_horizon
 from desim.navigation import MANY_OBSTACLES, project_goal
+from desim.region import separate_coincident
 from desim.sensing import SMALL_FLEET, SmallSensing
 
 if TYPE_CHECKING:
@@ -162,7 +163,8 @@ class ArrayPlanner(Planner):
             if w.alive[i]:
                 c = w.tessellation().centroid[i]
         if c is None:
-            cell = voronoi_cell(P, i, w.region, np.flatnonzero(known))
+            active = np.flatnonzero(known | (np.arange(w.n) == i))
+            cell = voronoi_cell(separate_coincident(P, w.region, active), i, w.region, active)
             mass, first, _ = w.density.moments(cell)
             c = np.asarray(first, float) / mass if mass > 0 else P[i]
         if not np.all(np.isfinite(c)):

@@ -23,6 +23,7 @@ __all__ = [
     "as_region",
     "check_index",
     "prepare",
+    "separate_coincident",
     "validate_points",
     "validate_region",
 ]
@@ -257,3 +258,46 @@ def validate_points(points: object, region: object = UNIT_SQUARE) -> np.ndarray:
     ``1e-9 diam``), no two closer than ``1e-12 diam``. Returns a float copy."""
     pts, _, _ = prepare(points, region, None)
     return pts.copy()
+
+
+def separate_coincident(points: object, region: object, active: object = None) -> np.ndarray:
+    """``points (n, 2)`` with coincident generators among ``active`` moved apart.
+
+    Coincident generators have no Voronoi partition (eq. 1), so the checked cell
+    functions refuse them.  A running fleet can still produce them: two vehicles that
+    never heard each other (beacon knowledge) head for one centroid and meet, and two
+    noisy measurements beyond one corner are clamped onto the same vertex.  The engine
+    then splits the cell between them, as two real vehicles on one spot would: each
+    generator within ``tol`` of an earlier one (in index order, so the result is
+    deterministic) is put at the first free multiple of ``2e-9 diam`` from it on the ray
+    towards the centre of Q (along +x near the centre itself), which keeps it inside the
+    convex region, changes the cost by O(1e-18 diam^2) and gives the pair two half-cells
+    they then leave.
+
+    Returns ``points`` itself when nothing coincides (the common case costs one check),
+    else a moved copy.  Points are not otherwise validated here.
+    """
+    reg = as_region(region)
+    pts = _points_array(points)
+    act = _active(active, len(pts))
+    if len(act) < 2 or _coincident(pts[act], reg.tol) is None:
+        return pts
+    out = pts.copy()
+    step = 2.0 * reg.len_tol
+    n = len(act)
+    for _ in range(n * n):  # each pass places one duplicate
+        pair = _coincident(out[act], reg.tol)
+        if pair is None:
+            return out
+        a, b = int(act[min(pair)]), int(act[max(pair)])
+        # Along a fixed ray from the earlier point: towards the centre (inside a convex
+        # Q), or along +x when the centre is too near for the ray to have a direction.
+        d = reg.centre - out[a]
+        norm = float(np.hypot(d[0], d[1]))
+        u = d / norm if norm > (n + 1) * step else np.array([1.0, 0.0])
+        for k in range(1, n + 1):
+            out[b] = out[a] + k * step * u
+            others = np.delete(out[act], int(np.searchsorted(act, b)), axis=0)
+            if not np.any(np.hypot(*(others - out[b]).T) <= reg.tol):
+                break
+    raise AssertionError(f"separate_coincident: no separation after {n * n} steps")

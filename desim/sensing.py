@@ -23,7 +23,7 @@ import numpy as np
 from desim import polygon as pg
 from desim.density import GaussianMixture, Uniform
 from desim.gauss_cell import GaussCells
-from desim.region import as_region
+from desim.region import as_region, separate_coincident
 
 __all__ = ["SMALL_FLEET", "SmallSensing"]
 
@@ -46,6 +46,7 @@ class SmallSensing:
 
     def __init__(self, region, density, body_radius, obst_c, obst_r, d) -> None:
         reg = as_region(region)
+        self._region = reg.verts
         self._poly = reg.poly
         self._tol = reg.tol
         self._tol2 = reg.tol * reg.tol
@@ -60,12 +61,18 @@ class SmallSensing:
                                  np.asarray(obst_r, float).tolist(), strict=True)
         ]  # fmt: skip
 
+    def _centroid_apart(self, P: list, i: int, known: list) -> tuple[float, float]:
+        # Rare (a peer measured on this very point): the slow path, once per such tick.
+        idx = [j for j in range(len(P)) if known[j] or j == i]
+        moved = separate_coincident(np.asarray(P, dtype=float), self._region, idx).tolist()
+        return self.centroid(moved, i, known)
+
     def centroid(self, P: list, i: int, known: list) -> tuple[float, float]:
         """Centroid of V_i among the known generators; ``P[i]`` itself for an empty cell.
 
         ``P`` is a list of n ``[x, y]``, ``known`` a list of n bools (``known[i]`` true).
-        Raises ``ValueError`` naming both vehicles if a known peer sits on ``P[i]`` (the
-        validated path's "coincide" error).
+        Coincident known generators share their cell
+        (:func:`desim.region.separate_coincident`).
         """
         px, py = P[i]
         cand = []
@@ -73,7 +80,7 @@ class SmallSensing:
             if known[j] and j != i:
                 d2 = (qx - px) ** 2 + (qy - py) ** 2
                 if d2 <= self._tol2:
-                    raise ValueError(f"points[{i}] and points[{j}] coincide: {[px, py]}")
+                    return self._centroid_apart(P, i, known)
                 cand.append((d2, j))
         cand.sort()
         poly = pg.clip_cell_py(px, py, cand, P, self._poly, self._tol)

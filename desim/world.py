@@ -21,6 +21,7 @@ from desim.knowledge import Knowledge
 from desim.motion import FleetMotion
 from desim.planning import Planner, make_planner
 from desim.recording import Recorder
+from desim.region import separate_coincident
 from desim.rng import Streams
 from desim.scenario import Scenario
 from desim.vehicles import Plans
@@ -208,7 +209,10 @@ class World:
         key = (self.version, self.alive.tobytes())
         if self._tess is None or self._tess[0] != key:
             active = np.flatnonzero(self.alive)
-            self._tess = (key, tessellate(self.pos, self.region, self.density, active))
+            # Vehicles that did not know of each other may meet (beacon knowledge):
+            # their cell is split between them rather than refused.
+            P = separate_coincident(self.pos, self.region, active)
+            self._tess = (key, tessellate(P, self.region, self.density, active))
         return self._tess[1]
 
     # ------------------------------------------------------------------ sensing

@@ -230,11 +230,14 @@ def test_gaussian_validation():
         ("covariances", [[[1, 2.0], [2.0, 1]]], "positive definite"),
         ("covariances", [np.zeros((2, 2))], "positive definite"),
         ("covariances", [np.eye(3)], "covariances must have shape"),
+        ("covariances", [[[1e200, 1e200], [1e200, 1e200]]], "positive definite"),  # singular
     ]:
         with pytest.raises(ValueError, match=msg):
             GaussianMixture(**{**ok, key: val})
     with pytest.raises(ValueError, match="sigmas"):
         GaussianMixture.isotropic([[0, 0]], 0.0)
+    huge = GaussianMixture(**{**ok, "covariances": [np.eye(2) * 1e200]})  # a*d overflows
+    assert huge.cholesky[0, 0, 0] == pytest.approx(1e100)
     g = GaussianMixture(**ok)
     with pytest.raises(AttributeError):
         g.weights = np.ones(1)  # type: ignore[misc]

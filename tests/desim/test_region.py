@@ -111,3 +111,48 @@ def test_prepare_returns_sorted_int_indices_and_checks_only_active_coincidence()
     assert R.check_index(np.int64(2), 3) == 2
     with pytest.raises(ValueError, match="helper must be an index in"):
         R.check_index(3, 3, "helper")
+
+
+# ------------------------------------------------------------- separate_coincident
+
+
+def _min_gap(P: np.ndarray) -> float:
+    d = np.linalg.norm(P[:, None] - P[None], axis=2)
+    return float(d[np.triu_indices(len(P), 1)].min())
+
+
+def test_distinct_points_are_returned_as_they_are() -> None:
+    P = np.array([[0.1, 0.1], [0.9, 0.9], [0.5, 0.5]])
+    assert R.separate_coincident(P, R.UNIT_SQUARE) is P
+
+
+@pytest.mark.parametrize(
+    "spot",
+    [[0.3, 0.7], [1.0, 0.0], [0.5, 0.5], [0.0, 0.4]],
+    ids=["inside", "vertex", "centre", "edge"],
+)
+@pytest.mark.parametrize("k", [2, 3, 5])
+def test_coincident_points_are_moved_apart_inside_q_later_index_first(spot, k) -> None:
+    P = np.array([[0.2, 0.2]] + [spot] * k + [[0.8, 0.9]])
+    out = R.separate_coincident(P, R.UNIT_SQUARE)
+    assert out is not P and np.array_equal(P[1], spot)  # the input is not modified
+    assert np.array_equal(out[[0, 1, -1]], P[[0, 1, -1]])  # the first of a cluster stays
+    moved = np.linalg.norm(out - P, axis=1)
+    assert 0 < moved[2:-1].min() and moved.max() < 1e-7  # tiny moves, only duplicates
+    assert _min_gap(out[1:-1]) > 1e-9  # now far beyond the coincidence tolerance
+    R.validate_points(out, R.UNIT_SQUARE)  # inside Q and accepted by the checked functions
+    assert np.array_equal(R.separate_coincident(P, R.UNIT_SQUARE), out)  # deterministic
+
+
+def test_only_active_points_are_separated() -> None:
+    P = np.array([[0.3, 0.3], [0.3, 0.3], [0.6, 0.6], [0.6, 0.6]])
+    out = R.separate_coincident(P, R.UNIT_SQUARE, active=[0, 2, 3])
+    assert np.array_equal(out[:3], P[:3]) and not np.array_equal(out[3], P[3])
+    assert R.separate_coincident(P, R.UNIT_SQUARE, active=[0, 2]) is P
+
+
+def test_a_cell_of_two_coincident_generators_is_split_between_them() -> None:
+    P = R.separate_coincident(np.array([[0.5, 0.5], [0.5, 0.5]]), R.UNIT_SQUARE)
+    tess = G.tessellate(P, R.UNIT_SQUARE)
+    assert tess.mass == pytest.approx([0.5, 0.5], rel=1e-6)  # two half-squares
+    assert tess.total_cost == pytest.approx(1.0 / 6, rel=1e-6)  # as one generator there

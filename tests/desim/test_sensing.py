@@ -9,6 +9,7 @@ from desim.density import GaussianMixture, Uniform
 from desim.engine import build_world
 from desim.geometry import voronoi_cell
 from desim.planning import ArrayPlanner, FloatPlanner
+from desim.region import separate_coincident
 from desim.rng import run_seed_sequence
 from desim.sensing import SmallSensing
 from scenarios import load
@@ -63,10 +64,17 @@ def test_unknown_peers_do_not_shape_the_cell() -> None:
     assert s.centroid(P, 0, [True, True]) == pytest.approx((0.375, 0.5))
 
 
-def test_coincident_known_peer_is_a_loud_error_naming_both() -> None:
+def test_a_known_peer_on_the_same_point_shares_the_cell() -> None:
+    # Split as desim.region.separate_coincident splits it: the later vehicle is moved a
+    # hair towards the centre of Q (+x here), so the cell is cut at x = 0.5.
     s = SmallSensing(RECT, Uniform(), 0.02, np.zeros((0, 2)), np.zeros(0), 0.15)
-    with pytest.raises(ValueError, match=r"points\[1\] and points\[0\] coincide"):
-        s.centroid([[0.5, 0.5], [0.5, 0.5]], 1, [True, True])
+    P = [[0.5, 0.5], [0.5, 0.5]]
+    assert s.centroid(P, 1, [True, True]) == pytest.approx((1.75, 0.5))
+    assert s.centroid(P, 0, [True, True]) == pytest.approx((0.25, 0.5))
+    moved = separate_coincident(np.array(P), RECT)
+    for i in (0, 1):  # the same cells as the checked geometry on the separated points
+        mass, first, _ = Uniform().moments(voronoi_cell(moved, i, RECT))
+        assert s.centroid(P, i, [True, True]) == pytest.approx(np.asarray(first) / mass)
     # An unknown peer on the same point is simply not there.
     assert s.centroid([[0.5, 0.5], [0.5, 0.5]], 1, [False, True]) == pytest.approx((1.5, 0.5))
 
@@ -85,6 +93,8 @@ def test_obstacles_are_known_peers_then_static_discs() -> None:
     [
         ("fig5-corridor", ["sensing.noise_sigma=0.002", "timing.duration=8"]),
         ("paper-fig1", ["timing.duration=8"]),
+        # noise that clamps measurements onto one vertex: coincident known generators
+        ("paper-fig1", ["timing.duration=20", "sensing.noise_sigma=0.5", "help=false"]),
         ("random", ["fleet.count=6", "timing.duration=8", "sensing.noise_sigma=0.001",
                     "obstacles=[{center=[0.5, 0.5], radius=0.08}]"]),
     ],

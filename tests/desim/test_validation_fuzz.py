@@ -25,6 +25,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
@@ -141,10 +142,8 @@ def scenario_table(draw: st.DrawFn) -> dict[str, Any]:
     }
     data["sensing"] = {
         "knowledge": draw(st.sampled_from(["oracle", "beacons"])),
-        # Position noise well below the spacing of the fleet: a larger one clamps two
-        # measured positions onto one vertex of Q and the cell code refuses coincident
-        # generators (an engine matter: test_engine_defect_noise_* below).
-        "noise_sigma": draw(st.sampled_from([0.0, 0.0, 1e-4, 1e-3])) * scale,
+        # Up to noise that clamps measurements onto the vertices of Q (σ = 0.3 diam).
+        "noise_sigma": draw(st.sampled_from([0.0, 0.0, 1e-4, 1e-3, 0.3])) * scale,
     }
     if draw(st.booleans()):
         data["density"] = {
@@ -358,28 +357,14 @@ def test_a_scenario_is_refused_in_one_line_or_runs_to_its_end(data, baseline):
         event(f"refused: {msg.split(': ')[1]}")  # --hypothesis-show-statistics
         return
     event("simulated")
-    try:
-        with _wall_clock(WALL_S):
-            res = simulate(sc, baseline=baseline)
-    except ValueError as exc:
-        if _coincide(sc, exc):
-            event("engine: two generators coincide (see test_engine_defect_*)")
-            return
-        raise
+    with _wall_clock(WALL_S):
+        res = simulate(sc, baseline=baseline)
     assert math.isfinite(res.run["final_cost"]), res.run["final_cost"]
 
 
-def _coincide(sc: Any, exc: ValueError) -> bool:
-    """The engine's known failure, not a validation matter: two vehicles' *known*
-    positions coincide and the cell code refuses them.  Beacon knowledge makes two
-    vehicles that do not hear each other head for the same centroid; position noise
-    clamps two measurements onto one vertex of Q."""
-    known = sc.sensing.knowledge == "beacons" or sc.sensing.noise_sigma > 0
-    return known and "coincide" in str(exc)
-
-
-# The engine's known failure (not validation's: these scenarios are sane), kept visible:
-# strict xfails, so that a fix of desim/sensing.py or desim/knowledge.py shows up here.
+# Runs that once crashed inside the engine although their scenarios are sane: two
+# known positions coincided and the cell code refused them.  The engine now splits such
+# a cell (desim.region.separate_coincident); these pin what happens instead.
 
 _TWO = {"region": {"vertices": [[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]]},
         "fleet": {"placement": "random", "count": 2, "margin": 0.0, "max_speed": 0.5},
@@ -387,19 +372,25 @@ _TWO = {"region": {"vertices": [[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.
         "help": False}  # fmt: skip
 
 
-@pytest.mark.xfail(strict=True, raises=ValueError, reason="engine: coincident known positions")
-def test_engine_defect_beacons_two_vehicles_that_never_heard_each_other_meet():
-    # Vehicle 1's radio is off for 1.5 s: neither hears the other, both head for the
-    # centroid of Q, and when the beacons resume the cell code finds them coincident.
+def test_two_vehicles_that_never_heard_each_other_meet_then_share_the_region():
+    # Vehicle 1's radio is off for 1.5 s: neither hears the other and both head for the
+    # centroid of Q, where they meet; once the beacons resume they split the square.
     data = {**_TWO, "sensing": {"knowledge": "beacons"},
             "network": {"outages": [{"vehicle": 1, "start": 0.0, "end": 1.5}]}}  # fmt: skip
-    simulate(load_dict(data), seed=0, baseline=False)
+    res = simulate(load_dict(data), seed=0, baseline=False)
+    ts = res.timeseries
+    met = ts[ts["t"] == 1.5][["x", "y"]].to_numpy()
+    assert np.linalg.norm(met[0] - met[1]) < 1e-9  # the case itself: they do meet
+    a, b = res.final_positions
+    assert np.linalg.norm(a - b) > 0.45  # two half-squares: centroids 0.5 apart
+    assert res.run["final_cost"] == pytest.approx(2 * 0.5 * 1.25 / 12, rel=1e-3)
 
 
-@pytest.mark.xfail(strict=True, raises=ValueError, reason="engine: coincident known positions")
-def test_engine_defect_noise_clamps_two_measurements_onto_one_vertex():
+def test_noise_that_clamps_two_measurements_onto_one_vertex_runs_to_its_end():
     # σ = 0.5 on the unit square (accepted: tests/desim/test_knowledge.py uses it): two
     # noisy measurements beyond the same corner are both clamped onto that vertex.
     data = {"fleet": {"positions": [[0.5, 0.4], [0.2, 0.2], [0.8, 0.2]]}, "help": False,
             "timing": {"duration": 20.0}, "sensing": {"noise_sigma": 0.5}}  # fmt: skip
-    simulate(load_dict(data), seed=0, baseline=False)
+    res = simulate(load_dict(data), seed=0, baseline=False)
+    assert math.isfinite(res.run["final_cost"]) and res.run["n_events"] > 0
+    assert np.isfinite(res.timeseries[["x", "y"]].to_numpy()).all()
