@@ -11,7 +11,7 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, StrictBool, model_validator
 
 from desim.rng import STREAM_IDS
 from desim.scenario import Scenario
@@ -23,7 +23,10 @@ class _Frozen(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
 
-Finite = Annotated[float, Field(allow_inf_nan=False)]
+# Strict: a string or a bool for a number (TOML `p = "0.5"`, `p = true`) is refused,
+# never coerced, like every scenario field.
+Finite = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+Probability = Annotated[float, Field(strict=True, ge=0, le=1)]
 Range = tuple[Finite, Finite]
 SwarmFeature = Literal["faults", "loss", "burst", "duplication", "partition", "outage", "noise"]
 #: Append only: a feature's index keys its own draw stream.
@@ -79,21 +82,21 @@ class SwarmSpec(_Frozen):
     """
 
     features: list[SwarmFeature] = Field(default_factory=lambda: list(SWARM_FEATURES))
-    p: Annotated[float, Field(ge=0, le=1)] = 0.5
+    p: Probability = 0.5
     always: list[SwarmFeature] = Field(default_factory=list)  # on in every run
-    max_faults: Annotated[int, Field(ge=1, le=1000)] = 2
+    max_faults: Annotated[int, Field(strict=True, ge=1, le=1000)] = 2
     fault_kinds: list[FaultKind] = Field(default_factory=_default_kinds, min_length=1)
-    permanent: Annotated[float, Field(ge=0, le=1)] = 0.3
-    keep_base_faults: bool = False  # append drawn faults to the base's instead of replacing
+    permanent: Probability = 0.3
+    keep_base_faults: StrictBool = False  # append drawn faults to the base's instead of replacing
     loss: Range = (0.0, 0.3)
     duplication: Range = (0.0, 0.1)
     noise_sigma: Range = (0.0, 0.005)
     burst_p_good_to_bad: Range = (0.01, 0.1)
     burst_p_bad_to_good: Range = (0.2, 0.6)
     fault_fraction: Range | None = None  # fraction of the fleet failing (distinct vehicles)
-    flap: Annotated[float, Field(ge=0, le=1)] = 0.0  # probability a fault flaps
+    flap: Probability = 0.0  # probability a fault flaps
     flap_length: Range = (0.04, 0.12)  # each flap window and gap, fraction of the run
-    helping: Annotated[float, Field(ge=0, le=1)] = 0.0  # probability of trigger "waypoint"
+    helping: Probability = 0.0  # probability of trigger "waypoint"
 
     @model_validator(mode="after")
     def _ranges(self) -> SwarmSpec:

@@ -229,6 +229,13 @@ def test_fleet_stress_draws_a_fraction_of_a_large_fleet_and_runs() -> None:
         ({"flap_length": [0.1, 0.3]}, "flap_length=(0.1, 0.3)"),
         ({"flap_length": [0.0, 0.1]}, "flap_length=(0.0, 0.1)"),
         ({"always": ["noise"]}, "'noise', not in features"),
+        # no coercion: a string or a bool is not a number, a string not a bool
+        ({"keep_base_faults": "yes"}, "swarm.keep_base_faults: Input should be a valid boolean"),
+        ({"keep_base_faults": 1}, "swarm.keep_base_faults: Input should be a valid boolean"),
+        ({"p": "0.5"}, "swarm.p: Input should be a valid number (got '0.5')"),
+        ({"p": True}, "swarm.p: Input should be a valid number (got True)"),
+        ({"max_faults": 2.0}, "swarm.max_faults: Input should be a valid integer (got 2.0)"),
+        ({"loss": [False, 0.1]}, "swarm.loss.0: Input should be a valid number (got False)"),
     ],
 )
 def test_bad_options_are_one_line_errors_naming_the_field(swarm: dict, needle: str) -> None:
