@@ -16,8 +16,6 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-import numpy as np
-
 __all__ = ["main"]
 
 EXIT_OK, EXIT_FOUND, EXIT_BAD_INPUT = 0, 1, 2
@@ -42,6 +40,8 @@ def _scenario(args: argparse.Namespace):
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from desim.dataset import FORMATS, DatasetInUse, writer_lock
     from desim.engine import simulate
     from scenarios.dataset import clean_temporaries, write_json, write_shard
