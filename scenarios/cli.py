@@ -323,8 +323,47 @@ def cmd_check(args: argparse.Namespace) -> int:
     return report.exit_code
 
 
+def version_text() -> str:
+    """``desim 0.1.0 (code 0123456789abcdef)``: the installed distribution's version and
+    the hash of the sources actually imported (``desim.dataset.code_version``, the one a
+    dataset's manifests record), which also tells apart two checkouts of one release."""
+    from importlib import metadata
+
+    from desim.dataset import code_version
+
+    try:
+        release = metadata.version("desim")
+    except metadata.PackageNotFoundError:
+        release = "(not installed)"
+    return f"desim {release} (code {code_version()})"
+
+
+class _VersionAction(argparse.Action):
+    # argparse's own "version" action wants the text when the parser is built; computing
+    # it (a hash of the sources, pyarrow imported) is left until --version is asked for.
+    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs: object) -> None:
+        super().__init__(
+            option_strings,
+            dest,
+            nargs=0,
+            default=argparse.SUPPRESS,
+            help="print the version and the code version, then exit",
+        )
+
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: object,
+        option_string: str | None = None,
+    ) -> None:
+        print(version_text())
+        parser.exit()
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="desim", description=__doc__.splitlines()[0])
+    p.add_argument("--version", action=_VersionAction)
     sub = p.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("run", help="simulate one scenario and write its tables")

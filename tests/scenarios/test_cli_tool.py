@@ -41,7 +41,7 @@ print("\\n".join(sorted(sys.modules)), file=sys.stderr)
 """
 
 
-@pytest.mark.parametrize("module", ["scenarios.cli"])
+@pytest.mark.parametrize("module", ["scenarios.cli", "desim"])
 @pytest.mark.parametrize("argv", [["--help"], ["run", "--help"], ["check", "--help"]])
 def test_help_imports_nothing_heavy(module: str, argv: list[str]) -> None:
     # Start-up time is what the import of numpy, pandas, scipy.stats... costs (1.3 s of
@@ -75,3 +75,39 @@ def test_the_package_names_still_import_on_first_use() -> None:
         _ = desim.nope  # type: ignore[attr-defined]
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         _ = scenarios.nope  # type: ignore[attr-defined]
+
+
+def test_importing_desim_does_not_load_the_command_line() -> None:
+    # The layers point one way (protocol <- desim <- analysis, scenarios on top):
+    # desim/__main__.py imports scenarios.cli only when run as a program.
+    proc = _python("import sys, desim, desim.__main__; print(sorted(sys.modules))")
+    assert proc.returncode == 0, proc.stderr
+    assert "scenarios" not in proc.stdout
+
+
+# --------------------------------------------------------------------------- version
+
+
+def test_version_names_the_release_and_the_code_version(capsys) -> None:
+    from importlib import metadata
+
+    from desim.dataset import code_version
+    from scenarios.cli import main
+
+    with pytest.raises(SystemExit) as info:
+        main(["--version"])
+    assert info.value.code == 0
+    release = metadata.version("desim")
+    assert capsys.readouterr().out == f"desim {release} (code {code_version()})\n"
+
+
+@pytest.mark.parametrize("module", ["desim", "scenarios.cli"])
+def test_python_m_desim_is_the_desim_command(module: str) -> None:
+    env = {"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"}
+    run = [sys.executable, "-m", module]
+    version = subprocess.run([*run, "--version"], capture_output=True, text=True, env=env)
+    assert version.returncode == 0 and version.stdout.startswith("desim ")
+    assert "(code " in version.stdout and version.stderr == ""
+    bad = subprocess.run([*run, "teleport"], capture_output=True, text=True, env=env)
+    assert bad.returncode == 2 and "invalid choice: 'teleport'" in bad.stderr
+    assert bad.stderr.startswith("usage: desim")
