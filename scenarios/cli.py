@@ -28,6 +28,9 @@ class BadInput(Exception):
 #: protocol.fsm.VARIANTS by name, spelt out: importing protocol would slow every command
 #: down (tests/scenarios/test_cli.py keeps the two equal).
 VARIANT_NAMES = ("paper", "hardened", "robust")
+#: The subcommands in the order --help lists them (the tests walk each one's options).
+COMMANDS = ("run", "scenarios", "sweep", "replay", "shrink", "report", "protocol-diagram",
+            "check")  # fmt: skip
 
 
 def _scenario(args: argparse.Namespace):
@@ -361,99 +364,183 @@ class _VersionAction(argparse.Action):
         parser.exit()
 
 
+_DESCRIPTION = (
+    "desim: a discrete-event simulator for fault-tolerant Voronoi coverage control. "
+    "Run a scenario, sweep thousands of runs into a Parquet dataset, replay or shrink a "
+    "run, report on a dataset, and check the help protocol exhaustively."
+)
+_EPILOG = (
+    "Exit status: 0 success; 1 a run errored or violated a property, a replay diverged "
+    "or a dataset is damaged; 2 bad input (one line naming the flag or field and the "
+    "value; nothing written); 3 an exhaustive check stopped before it saw every state; "
+    "130 interrupted. Run 'desim COMMAND --help' for a command's options."
+)
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="desim", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="desim", description=_DESCRIPTION, epilog=_EPILOG)
     p.add_argument("--version", action=_VersionAction)
     sub = p.add_subparsers(dest="command", required=True)
 
-    r = sub.add_parser("run", help="simulate one scenario and write its tables")
-    r.add_argument("scenario", help="built-in name (see `desim scenarios`) or TOML path")
-    r.add_argument("--out", help="output directory (default out/<scenario name>)")
-    r.add_argument("--seed", type=_nonneg_int, help="override the scenario's seed")
+    def command(name: str, summary: str, description: str) -> argparse.ArgumentParser:
+        c = sub.add_parser(name, help=summary, description=description)
+        # main() reports an unrecognized argument with this subcommand's usage.
+        c.set_defaults(subparser=c)
+        return c
+
+    r = command(
+        "run",
+        "simulate one scenario and write its tables",
+        "Simulate one scenario (and, with help on, the same run without help for "
+        "comparison), print a summary and write a one-run dataset: its Parquet tables, "
+        "run.json and scenario.json, and with --plot / --animate a figure and an "
+        "animation.",
+    )
+    r.add_argument(
+        "scenario", help="a built-in scenario name (see 'desim scenarios') or a TOML file"
+    )
+    r.add_argument("--out", metavar="DIR", help="output directory (default out/NAME)")
+    r.add_argument("--seed", type=_nonneg_int, help="run seed, instead of the scenario's")
     r.add_argument(
         "--set",
         action="append",
         metavar="KEY=VALUE",
-        help="override a field, e.g. --set network.loss=0.1 (repeatable)",
+        help="override a scenario field, e.g. --set network.loss=0.1 (repeatable)",
     )
-    r.add_argument("--plot", action="store_true", help="also write a PNG figure")
-    r.add_argument("--animate", action="store_true", help="also write a GIF of the run")
+    r.add_argument("--plot", action="store_true", help="also write a PNG figure of the run")
+    r.add_argument("--animate", action="store_true", help="also write a GIF animation of the run")
     r.add_argument(
-        "--no-baseline", action="store_true", help="skip the no-help baseline run of the same seed"
+        "--no-baseline",
+        action="store_true",
+        help="skip the comparison run without help (same seed)",
     )
     r.set_defaults(fn=cmd_run)
 
-    s = sub.add_parser("scenarios", help="list the built-in scenarios")
+    s = command(
+        "scenarios",
+        "list the built-in scenarios",
+        "List the built-in scenarios, one a line: name, fleet size, description.",
+    )
     s.set_defaults(fn=cmd_scenarios)
 
-    w = sub.add_parser("sweep", help="run a Monte Carlo sweep into a Parquet dataset")
-    w.add_argument("spec", help="built-in sweep name or sweep TOML path")
-    w.add_argument("--out", help="dataset directory (default out/<sweep name>)")
+    w = command(
+        "sweep",
+        "run a Monte Carlo sweep into a Parquet dataset",
+        "Run every planned run of a sweep spec into a dataset directory, in chunks that "
+        "are each written atomically: a killed sweep resumes where it stopped. Exit 1 "
+        "if any run errored or violated a property.",
+    )
+    w.add_argument("spec", help="a built-in sweep name (see 'desim sweeps') or a sweep TOML file")
+    w.add_argument("--out", metavar="DIR", help="dataset directory (default out/NAME)")
     engine = w.add_mutually_exclusive_group()
     engine.add_argument(
         "--workers",
         type=_nonneg_int,
-        help="local worker processes (default: the cores; 0 = in this process)",
+        metavar="N",
+        help="local worker processes (default: one per core; 0: run in this process)",
     )
-    engine.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler tcp://host:port")
     engine.add_argument(
-        "--dask-local", type=_pos_int, metavar="N", help="start a loopback Dask cluster of N"
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run on a Dask cluster: its scheduler's address, e.g. tcp://host:8786",
     )
-    w.add_argument("--resume", action="store_true", help="complete an existing dataset")
+    engine.add_argument(
+        "--dask-local",
+        type=_pos_int,
+        metavar="N",
+        help="run on a Dask cluster of N worker processes started on this machine",
+    )
     w.add_argument(
-        "--limit", type=_pos_int, metavar="K", help="run only the next chunks covering K runs"
+        "--resume", action="store_true", help="complete an existing dataset of the same sweep"
+    )
+    w.add_argument(
+        "--limit",
+        type=_pos_int,
+        metavar="K",
+        help="run only the next chunks covering at least K runs, then stop",
     )
     w.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     w.add_argument(
         "--set",
         action="append",
         metavar="KEY=VALUE",
-        help="override a field of every run, after the spec's own `set` (repeatable; a "
-        "resume needs the same overrides)",
+        help="override a field of every run, after the spec's own overrides (repeatable; "
+        "a resume needs the same ones)",
     )
     w.set_defaults(fn=cmd_sweep)
 
-    rp = sub.add_parser("replay", help="re-run one stored run and check its event digest")
-    rp.add_argument("dir", help="a sweep or `desim run` dataset directory")
-    rp.add_argument("run_id", type=_nonneg_int)
-    rp.add_argument("--plot", action="store_true", help="also write a PNG of the replay")
+    rp = command(
+        "replay",
+        "re-run one stored run and check its event digest",
+        "Re-run one run of a dataset from its stored scenario and seed, and compare its "
+        "event digest and costs with the stored ones. Exit 1 if they differ.",
+    )
+    rp.add_argument("dir", help="a dataset directory (a sweep or a 'desim run' output)")
+    rp.add_argument("run_id", type=_nonneg_int, help="the run's id (the run_id column)")
+    rp.add_argument("--plot", action="store_true", help="also write a PNG figure of the replay")
     rp.set_defaults(fn=cmd_replay)
 
-    sh = sub.add_parser("shrink", help="shrink a violating run and write a regression test")
-    sh.add_argument("dir", help="a sweep or `desim run` dataset directory")
-    sh.add_argument("run_id", type=_nonneg_int)
-    sh.add_argument("--property", help="the violated property to keep (default: the first)")
-    sh.add_argument("--out", default="tests/regressions", help="directory of the test file")
-    sh.add_argument("--max-runs", type=_pos_int, default=400, help="candidate run budget")
+    sh = command(
+        "shrink",
+        "shrink a violating run and write a regression test",
+        "Shrink a run that violates a protocol property to a smaller scenario that "
+        "still violates it (fewer vehicles, faults and features, a shorter run), print "
+        "it as TOML and write it as a pytest regression test.",
+    )
+    sh.add_argument("dir", help="a dataset directory (a sweep or a 'desim run' output)")
+    sh.add_argument("run_id", type=_nonneg_int, help="the violating run's id (the run_id column)")
+    sh.add_argument("--property", help="the violated property to keep (default: the run's first)")
+    sh.add_argument(
+        "--out",
+        metavar="DIR",
+        default="tests/regressions",
+        help="directory of the test file (default tests/regressions)",
+    )
+    sh.add_argument(
+        "--max-runs",
+        type=_pos_int,
+        default=400,
+        metavar="N",
+        help="most candidate scenarios to simulate (default 400)",
+    )
     sh.set_defaults(fn=cmd_shrink)
 
-    rep = sub.add_parser("report", help="write a self-contained HTML report of a dataset")
-    rep.add_argument("dir", help="dataset directory (a sweep or a `desim run` output)")
-    rep.add_argument("--out", help="HTML file to write (default DIR/report.html)")
+    rep = command(
+        "report",
+        "write a self-contained HTML report of a dataset",
+        "Write one self-contained HTML file (figures inlined) summarizing a dataset.",
+    )
+    rep.add_argument("dir", help="a dataset directory (a sweep or a 'desim run' output)")
+    rep.add_argument("--out", metavar="FILE", help="HTML file to write (default DIR/report.html)")
     rep.set_defaults(fn=cmd_report)
 
-    d = sub.add_parser("protocol-diagram", help="print the help FSM drawn from its table")
+    d = command(
+        "protocol-diagram",
+        "print the help protocol's state machines, drawn from their tables",
+        "Print the help protocol's state machines (requester and helper) as a diagram, "
+        "generated from the same transition table the simulator runs.",
+    )
     d.add_argument(
         "--variant",
         choices=VARIANT_NAMES,
         default="paper",
-        help="protocol variant whose table is drawn (default paper)",
+        help="protocol variant to draw (default paper)",
     )
     d.add_argument(
         "--format",
         choices=["mermaid", "dot"],
         default="mermaid",
-        help="diagram language (default mermaid)",
+        help="diagram language: mermaid (renders on GitHub) or dot (Graphviz); default mermaid",
     )
     d.set_defaults(fn=cmd_protocol_diagram)
 
-    c = sub.add_parser(
+    c = command(
         "check",
-        help="exhaustively explore the help FSM's interleavings",
-        description="Explore every interleaving of the help protocol's machines: any "
-        "delivery order, timers firing at any time, both cost outcomes of eq. (5). "
-        "Exit 0 nothing violated, 1 a property violated, 3 stopped by --max-states "
-        "before every state was seen (incomplete), 2 bad input.",
+        "exhaustively explore the help protocol's interleavings",
+        "Explore every interleaving of the help protocol's state machines: any delivery "
+        "order, timers firing at any time, both outcomes of each cost comparison. Exit "
+        "0 nothing violated, 1 a property violated, 3 stopped by --max-states before "
+        "every state was seen (incomplete), 2 bad input.",
     )
     c.add_argument(
         "--variant",
@@ -465,33 +552,38 @@ def _parser() -> argparse.ArgumentParser:
         "--requesters",
         type=_pos_int,
         default=1,
-        help="vehicles that may fail (ids 0..R-1; default 1)",
+        metavar="R",
+        help="vehicles that may fail and ask for help, ids 0..R-1 (default 1)",
     )
-    c.add_argument("--helpers", type=_pos_int, default=2, help="healthy vehicles (default 2)")
+    c.add_argument(
+        "--helpers", type=_pos_int, default=2, metavar="H", help="healthy vehicles (default 2)"
+    )
     c.add_argument(
         "--faults",
         type=_budget,
         default=1,
         metavar="N[,N...]",
-        help="failures each requester may detect (or one per requester; default 1)",
+        help="failures each requester may detect, or one number per requester (default 1)",
     )
     c.add_argument(
         "--recoveries",
         type=_budget,
         default=0,
         metavar="N[,N...]",
-        help="recoveries each requester may detect (default 0)",
+        help="recoveries each requester may detect, or one number per requester (default 0)",
     )
     c.add_argument(
         "--helper-faults",
         type=_nonneg_int,
         default=0,
+        metavar="N",
         help="failures each helper may detect, in any state (default 0)",
     )
     c.add_argument(
         "--helper-recoveries",
         type=_nonneg_int,
         default=0,
+        metavar="N",
         help="recoveries each helper may detect (default 0)",
     )
     c.add_argument(
@@ -499,39 +591,43 @@ def _parser() -> argparse.ArgumentParser:
         type=_budget,
         default=None,
         metavar="N[,N...]",
-        help="help episodes each vehicle may open, re-requests included "
-        "(default 2 with one requester, 1 with more)",
+        help="help episodes each vehicle may open, re-requests included, or one number per "
+        "requester (default 2 with one requester, 1 with more)",
     )
     c.add_argument(
         "--fleet-episodes",
         type=_pos_int,
         default=None,
+        metavar="N",
         help="episodes all vehicles together may open (default: no bound)",
     )
     c.add_argument(
         "--polls",
         type=_nonneg_int,
         default=None,
-        help="Confirms a held robust requester may re-send (default 1 with --loss, else 0)",
+        metavar="N",
+        help="Confirms a held requester of the robust variant may re-send "
+        "(default 1 with --loss, else 0)",
     )
     c.add_argument(
         "--points",
         choices=["driver", "distinct", "shared"],
         default="driver",
-        help="the point each request names: what the simulator passes "
-        "(default), each vehicle its own, or one point for requesters 0 and 1",
+        help="the point each request names: driver, as the simulator does (default); "
+        "distinct, each vehicle its own; shared, one point for requesters 0 and 1",
     )
     c.add_argument("--loss", action="store_true", help="the network may drop any message")
     c.add_argument(
         "--duplication",
         action="store_true",
-        help="the network may duplicate messages (--max-duplicates per run)",
+        help="the network may duplicate messages (at most --max-duplicates in all)",
     )
     c.add_argument(
         "--max-duplicates",
         type=_nonneg_int,
         default=1,
-        help="duplicates per run with --duplication (default 1)",
+        metavar="N",
+        help="duplicates in all with --duplication (default 1)",
     )
     c.add_argument(
         "--no-drift",
@@ -541,25 +637,28 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument(
         "--exit-on-waypoint",
         action="store_true",
-        help="helpers leave MovingToWaypoint near the goal (seed VI.A.2)",
+        help="helpers stop moving to their waypoint once near it (as in the seed paper's "
+        "simulations) instead of when it is reached",
     )
     c.add_argument(
         "--no-symmetry",
         action="store_true",
-        help="store every state, not one per orbit of interchangeable vehicles",
+        help="store every state, not one per set of states that differ only by "
+        "interchangeable vehicles (slower; the same verdict)",
     )
     c.add_argument(
         "--max-states",
         type=_pos_int,
         default=20_000_000,
-        help="stop after this many states: the result is then incomplete",
+        metavar="N",
+        help="stop after N states; the result is then incomplete, exit 3 (default 20000000)",
     )
     c.add_argument(
         "--regression",
         metavar="DIR",
-        help="write each violation's shortest trace as a replaying test in DIR",
+        help="write each violation's shortest trace as a replaying pytest file in DIR",
     )
-    c.add_argument("--json", action="store_true", help="print a machine-readable summary")
+    c.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     c.set_defaults(fn=cmd_check)
     return p
 
@@ -581,8 +680,21 @@ def _pos_int(text: str) -> int:
     return v
 
 
+def _parse(argv: list[str]) -> argparse.Namespace:
+    parser = _parser()
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        # argparse hands what a subcommand does not know back to the top-level parser,
+        # whose usage says nothing of the subcommand's options: the subcommand reports
+        # it, unless it came before the subcommand's name (then it is a top-level flag).
+        first = next((i for i, a in enumerate(argv) if not a.startswith("-")), len(argv))
+        owner = args.subparser if argv.index(extra[0]) > first else parser
+        owner.error(f"unrecognized arguments: {' '.join(extra)}")
+    return args
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    args = _parse(list(sys.argv[1:] if argv is None else argv))
     try:
         return int(args.fn(args))
     except BadInput as exc:

@@ -9,11 +9,15 @@ that are one JSON object on stdout.
 
 from __future__ import annotations
 
+import argparse
+import re
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+
+from scenarios.cli import COMMANDS
 
 ROOT = Path(__file__).resolve().parents[2]
 #: Modules that cost a tenth of a second or more each to import: `--help` needs none.
@@ -111,3 +115,74 @@ def test_python_m_desim_is_the_desim_command(module: str) -> None:
     bad = subprocess.run([*run, "teleport"], capture_output=True, text=True, env=env)
     assert bad.returncode == 2 and "invalid choice: 'teleport'" in bad.stderr
     assert bad.stderr.startswith("usage: desim")
+
+
+# --------------------------------------------------------------------------- help
+
+#: What help text must not show a user: markup (reST/Markdown quoting, emphasis), issue or
+#: ticket numbers, the repository's internal files.
+INTERNAL = re.compile(r"`|\*\*|#\d|\bissue\b|\bdocs/|\.py\b|\.md\b|seed \w+\.\w", re.IGNORECASE)
+
+
+def _commands() -> dict[str, argparse.ArgumentParser]:
+    from scenarios.cli import _parser
+
+    top = _parser()
+    (sub,) = [a for a in top._actions if isinstance(a, argparse._SubParsersAction)]
+    return {"": top, **sub.choices}
+
+
+def test_every_option_of_every_subcommand_has_help_text() -> None:
+    assert tuple(_commands())[1:] == COMMANDS
+    missing = []
+    for name, parser in _commands().items():
+        for action in parser._actions:
+            if isinstance(action, argparse._SubParsersAction):
+                continue
+            if not action.help or action.help == argparse.SUPPRESS:
+                missing.append(f"{name} {action.option_strings or action.dest}")
+            elif INTERNAL.search(action.help):
+                missing.append(f"{name} {action.option_strings or action.dest}: {action.help}")
+    assert missing == []
+
+
+@pytest.mark.parametrize("command", ["", *COMMANDS])
+def test_help_shows_no_markup_nor_internal_references(command: str, capsys) -> None:
+    from scenarios.cli import main
+
+    with pytest.raises(SystemExit) as info:
+        main([command, "--help"] if command else ["--help"])
+    assert info.value.code == 0
+    text = capsys.readouterr().out
+    assert text.startswith(f"usage: desim {command}".rstrip())
+    assert INTERNAL.findall(text) == []
+    parser = _commands()[command]
+    assert parser.description and INTERNAL.findall(parser.description) == []
+
+
+@pytest.mark.parametrize(
+    ("argv", "usage", "needle"),
+    [
+        (["run", "paper-fig1", "--frobnicate"], "run", "unrecognized arguments: --frobnicate"),
+        (["check", "--frob", "2"], "check", "unrecognized arguments: --frob 2"),
+        (["scenarios", "extra"], "scenarios", "unrecognized arguments: extra"),
+        (["sweep", "smoke", "--bogus"], "sweep", "unrecognized arguments: --bogus"),
+        (["replay", "d", "0", "--plott"], "replay", "unrecognized arguments: --plott"),
+        (["protocol-diagram", "--variant"], "protocol-diagram", "argument --variant"),
+        (["--frob", "run", "x"], "", "unrecognized arguments: --frob"),
+    ],
+)
+def test_a_bad_flag_prints_its_subcommands_usage(
+    argv: list[str], usage: str, needle: str, capsys
+) -> None:
+    from scenarios.cli import main
+
+    with pytest.raises(SystemExit) as info:
+        main(argv)
+    assert info.value.code == 2
+    out, err = capsys.readouterr()
+    lines = err.splitlines()
+    assert out == "" and lines[0].startswith(f"usage: desim {usage} ".replace("  ", " "))
+    prog = f"desim {usage}".rstrip()
+    assert lines[-1].startswith(f"{prog}: error: ") and needle in lines[-1]
+    assert [x for x in lines if "error:" in x] == [lines[-1]]
