@@ -15,6 +15,7 @@ import shlex
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 __all__ = ["main"]
 
@@ -235,6 +236,26 @@ def cmd_protocol_diagram(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _print_json(summary: dict[str, Any]) -> None:
+    """A ``--json`` summary: one object on stdout, NaN and infinities as null (strict
+    JSON has neither), numpy scalars as plain numbers."""
+    import json
+    import math
+
+    def plain(x: Any) -> Any:
+        if isinstance(x, dict):
+            return {str(k): plain(v) for k, v in x.items()}
+        if isinstance(x, list | tuple):
+            return [plain(v) for v in x]
+        if hasattr(x, "item") and callable(x.item):  # a numpy scalar
+            x = x.item()
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        return x
+
+    print(json.dumps(plain(summary), indent=2, allow_nan=False, default=str))
+
+
 def _budget(text: str) -> int | tuple[int, ...]:
     """``2`` (every requester) or ``2,1`` (one per requester): non-negative integers."""
     try:
@@ -249,7 +270,6 @@ def _budget(text: str) -> int | tuple[int, ...]:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    import shlex
     import time
 
     from protocol.checker import explore
@@ -295,23 +315,14 @@ def cmd_check(args: argparse.Namespace) -> int:
         raise BadInput(str(exc)) from None
     if tty:
         print(f"\r{' ' * 70}\r", end="", file=sys.stderr)
-    if args.json:
-        import json
-
-        print(json.dumps({
-            "variant": report.variant, "options": dict(report.options),
-            "states": report.states, "transitions": report.transitions,
-            "complete": report.complete, "seconds": round(time.perf_counter() - t0, 3),
-            "counts": dict(report.counts),
-            "violations": [{"property": v.property, "detail": v.detail, "trace": list(v.trace)}
-                           for v in report.violations],
-        }, indent=2))  # fmt: skip
-    else:
-        print(report.summary())
+    seconds = round(time.perf_counter() - t0, 3)
+    written: list[Path] = []
     if args.regression and report.violations:
         out = Path(args.regression)
         out.mkdir(parents=True, exist_ok=True)
-        command = "desim check " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+        # The command as this call was given it (main's argv, not sys.argv: called from
+        # Python the two differ), so the generated test names what reproduces it.
+        command = shlex.join(["desim", "check", *args.command_args])
         replay_model = {k: v for k, v in model.items() if k != "max_polls"}
         replay_model["max_polls"] = report.options["max_polls"]
         for cx in report.violations:
@@ -322,6 +333,21 @@ def cmd_check(args: argparse.Namespace) -> int:
             tmp = path.with_suffix(".py.tmp")
             tmp.write_text(text)
             tmp.replace(path)
+            written.append(path)
+    if args.json:
+        # One JSON object and nothing else on stdout: the test files are listed inside it.
+        _print_json({
+            "variant": report.variant, "options": dict(report.options),
+            "states": report.states, "transitions": report.transitions,
+            "complete": report.complete, "seconds": seconds, "exit_status": report.exit_code,
+            "counts": dict(report.counts),
+            "violations": [{"property": v.property, "detail": v.detail, "trace": list(v.trace)}
+                           for v in report.violations],
+            "regression_tests": [str(p) for p in written],
+        })  # fmt: skip
+    else:
+        print(report.summary())
+        for path in written:
             print(f"regression test written to {path}")
     return report.exit_code
 
@@ -694,7 +720,10 @@ def _parse(argv: list[str]) -> argparse.Namespace:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = _parse(list(sys.argv[1:] if argv is None else argv))
+    given = list(sys.argv[1:] if argv is None else argv)
+    args = _parse(given)
+    # What followed the subcommand's name (the command a generated test names).
+    args.command_args = given[given.index(args.command) + 1 :]
     try:
         return int(args.fn(args))
     except BadInput as exc:

@@ -19,7 +19,14 @@ from typing import Any, Protocol
 from scenarios.chunks import ChunkOutput, ChunkTask, run_chunk, worker_init
 from scenarios.sweep import SweepError
 
-__all__ = ["DaskEngine", "Engine", "InlineEngine", "LocalEngine", "make_engine"]
+__all__ = [
+    "DaskEngine",
+    "Engine",
+    "InlineEngine",
+    "LocalEngine",
+    "check_scheduler_address",
+    "make_engine",
+]
 
 
 class Engine(Protocol):
@@ -96,6 +103,7 @@ class DaskEngine:
             raise SweepError("Dask engine needs `pip install 'desim[dask]'`") from None
         self.cluster = None
         if scheduler is not None:
+            check_scheduler_address(scheduler)
             try:
                 self.client = Client(scheduler, timeout="10s")
             except (OSError, TimeoutError) as exc:
@@ -140,6 +148,25 @@ class DaskEngine:
             self.client.close()
             if self.cluster is not None:
                 self.cluster.close()
+
+
+def check_scheduler_address(address: str) -> None:
+    """A malformed ``--scheduler`` address is bad input, refused before connecting.
+
+    ``distributed.Client`` raises a bare ValueError for one (no port, an unknown scheme),
+    and a half-built client then prints a traceback when it is collected.
+    """
+    from distributed.comm.addressing import get_address_host_port
+
+    try:
+        _, port = get_address_host_port(address)
+    except ValueError as exc:
+        raise SweepError(
+            f"--scheduler {address!r}: not a scheduler address ({exc}); "
+            "expected e.g. tcp://host:8786"
+        ) from None
+    if not 0 < port < 65536:
+        raise SweepError(f"--scheduler {address!r}: port {port} is not in 1..65535")
 
 
 def make_engine(

@@ -60,7 +60,7 @@ from scenarios.dataset import (
     write_json,
     write_shard,
 )
-from scenarios.engines import Engine, InlineEngine, make_engine
+from scenarios.engines import Engine, InlineEngine, check_scheduler_address, make_engine
 from scenarios.plan import Plan, make_plan
 from scenarios.sweep import SweepError, SweepSpec, load_spec
 
@@ -361,6 +361,8 @@ def run_sweep(
         source = " ".join([shlex.quote(source), *(f"--set {shlex.quote(o)}" for o in overrides)])
     if limit is not None and limit < 1:
         raise SweepError(f"--limit must be >= 1, got {limit}")
+    if scheduler is not None:  # a typo in the address is refused before anything is written
+        check_scheduler_address(scheduler)
     plan = make_plan(spec, where, label=source)
     out = Path(out)
     _check_name(spec.name)

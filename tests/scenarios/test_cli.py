@@ -166,12 +166,6 @@ def test_run_refuses_an_out_that_is_a_file(tmp_path: Path, capsys) -> None:
     assert target.read_text() == "mine"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="`desim sweep --scheduler bogus` ends in a ValueError traceback from distributed "
-    "(exit 1), not a one-line bad-input error (exit 2): cmd_sweep catches ScenarioError, "
-    "and DaskEngine turns only OSError/TimeoutError into a SweepError",
-)
 def test_a_malformed_scheduler_address_is_bad_input(tmp_path: Path, capsys) -> None:
     out = tmp_path / "ds"
     assert _exit(["sweep", "smoke", "--scheduler", "bogus", "--out", str(out)]) == 2
@@ -289,23 +283,15 @@ def test_check_regression_writes_a_test_per_violated_property(tmp_path: Path, ca
         compile(path.read_text(), str(path), "exec")
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="`desim check --json --regression DIR` appends `regression test written to ...` "
-    "lines to the JSON on stdout, so the machine-readable summary no longer parses",
-)
 def test_check_json_stays_json_with_regression(tmp_path: Path, capsys) -> None:
     argv = ["check", "--variant", "paper", "--helpers", "1", "--json"]
     assert main([*argv, "--regression", str(tmp_path / "reg")]) == 1
-    assert json.loads(capsys.readouterr().out)["variant"] == "paper"
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["variant"] == "paper" and summary["exit_status"] == 1
+    written = sorted(str(p) for p in (tmp_path / "reg").iterdir())
+    assert written and sorted(summary["regression_tests"]) == written
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="`main(argv)` records `sys.argv[2:]` as the command that found a violation, not "
-    "its own argv: called from Python (here, under pytest) the generated test's docstring "
-    "names the wrong command",
-)
 def test_check_regression_records_the_command_it_was_given(tmp_path: Path, capsys) -> None:
     reg = tmp_path / "reg"
     args = ["--variant", "paper", "--helpers", "1", "--regression", str(reg)]

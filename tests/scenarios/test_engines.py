@@ -167,13 +167,9 @@ def test_bad_engine_flags_are_one_line_sweep_errors(
     assert needle in str(info.value) and "\n" not in str(info.value)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="a malformed --scheduler address escapes as distributed's ValueError "
-    "(`missing port number in address 'bogus'`, `unknown address scheme 'nonsense'`), "
-    "not a SweepError naming --scheduler: DaskEngine catches only OSError and TimeoutError",
+@pytest.mark.parametrize(
+    "address", ["bogus", "nonsense://127.0.0.1:8786", "tcp://host:port", "tcp://host:0"]
 )
-@pytest.mark.parametrize("address", ["bogus", "nonsense://127.0.0.1:8786"])
 def test_a_malformed_scheduler_address_is_a_one_line_sweep_error(address: str) -> None:
     with pytest.raises(SweepError, match="--scheduler"):
         make_engine(None, address, None, 4)
