@@ -30,7 +30,7 @@ class BadInput(Exception):
 #: down (tests/scenarios/test_cli.py keeps the two equal).
 VARIANT_NAMES = ("paper", "hardened", "robust")
 #: The subcommands in the order --help lists them (the tests walk each one's options).
-COMMANDS = ("run", "scenarios", "sweep", "replay", "shrink", "report", "protocol-diagram",
+COMMANDS = ("run", "scenarios", "sweeps", "sweep", "replay", "shrink", "report", "protocol-diagram",
             "check")  # fmt: skip
 
 
@@ -115,11 +115,45 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:
+    from scenarios import toml
     from scenarios.loader import builtin_names, load
 
+    if args.show is not None:
+        scenario = _scenario(argparse.Namespace(scenario=args.show, set=args.set, seed=None))
+        print(
+            f"# {args.show}: the scenario as desim runs it, every field with its default "
+            "filled in\n# (a field marked unset has no value). desim run FILE reads it back.\n"
+        )
+        print(toml.dumps(scenario.model_dump(mode="json"), unset=True), end="")
+        return EXIT_OK
+    if args.set:
+        raise BadInput(f"--set {args.set[0]!r}: applies to --show NAME only")
     for name in builtin_names():
         sc = load(name)
         print(f"{name:14s} {sc.fleet.size:4d} vehicles  {sc.description}")
+    return EXIT_OK
+
+
+def cmd_sweeps(args: argparse.Namespace) -> int:
+    from scenarios import toml
+    from scenarios.loader import ScenarioError
+    from scenarios.sweep import builtin_sweep_names, load_spec
+
+    if args.show is not None:
+        try:
+            spec, _ = load_spec(args.show)
+        except ScenarioError as exc:
+            raise BadInput(str(exc)) from None
+        print(
+            f"# {args.show}: the sweep spec as desim reads it, every field with its default "
+            "filled in\n# (a field marked unset has no value). desim sweep FILE reads it "
+            "back.\n"
+        )
+        print(toml.dumps(spec.model_dump(mode="json"), unset=True), end="")
+        return EXIT_OK
+    for name in builtin_sweep_names():
+        spec, _ = load_spec(name)
+        print(f"{name:16s} {spec.planned:6d} runs  {spec.base:14s} {spec.description}")
     return EXIT_OK
 
 
@@ -444,10 +478,37 @@ def _parser() -> argparse.ArgumentParser:
 
     s = command(
         "scenarios",
-        "list the built-in scenarios",
-        "List the built-in scenarios, one a line: name, fleet size, description.",
+        "list the built-in scenarios, or print one resolved",
+        "List the built-in scenarios, one a line: name, fleet size, description. With "
+        "--show, print one scenario as TOML with every field, defaults filled in: a "
+        "starting point for a scenario file of your own.",
+    )
+    s.add_argument(
+        "--show",
+        metavar="NAME",
+        help="print this scenario (a built-in name or a TOML file) resolved, as TOML",
+    )
+    s.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="with --show: override a field first, as desim run does (repeatable)",
     )
     s.set_defaults(fn=cmd_scenarios)
+
+    ws = command(
+        "sweeps",
+        "list the built-in sweeps, or print one resolved",
+        "List the built-in sweep specs, one a line: name, planned runs, base scenario, "
+        "description. With --show, print one spec as TOML with every field, defaults "
+        "filled in.",
+    )
+    ws.add_argument(
+        "--show",
+        metavar="NAME",
+        help="print this sweep spec (a built-in name or a TOML file) resolved, as TOML",
+    )
+    ws.set_defaults(fn=cmd_sweeps)
 
     w = command(
         "sweep",

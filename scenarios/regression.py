@@ -17,41 +17,15 @@ from pathlib import Path
 from typing import Any
 
 from desim.scenario import Scenario
+from scenarios import toml
 from scenarios.shrink import ShrinkResult, violates
 
 __all__ = ["RECOMMENDED", "regression_test_source", "scenario_toml", "write_regression_test"]
 
 
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int | float):
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, list | tuple):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{ " + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + " }"
-    raise ValueError(f"cannot write {v!r} as TOML")
-
-
 def scenario_toml(scenario: Scenario) -> str:
     """The scenario's non-default fields as a TOML document (``desim run FILE`` reads it)."""
-    data = scenario.model_dump(mode="json", exclude_defaults=True)
-    data = {k: v for k, v in data.items() if v is not None}
-    lines = [f"{k} = {_toml_value(v)}" for k, v in data.items() if not isinstance(v, dict | list)]
-    for k, v in data.items():
-        if isinstance(v, dict):
-            lines += ["", f"[{k}]"]
-            lines += [f"{kk} = {_toml_value(x)}" for kk, x in v.items() if x is not None]
-        elif isinstance(v, list) and v and all(isinstance(x, dict) for x in v):
-            for item in v:
-                lines += ["", f"[[{k}]]"]
-                lines += [f"{kk} = {_toml_value(x)}" for kk, x in item.items() if x is not None]
-        elif isinstance(v, list):
-            lines.insert(0, f"{k} = {_toml_value(v)}")
-    return "\n".join(lines) + "\n"
+    return toml.dumps(scenario.model_dump(mode="json", exclude_defaults=True))
 
 
 _TEMPLATE = '''# ruff: noqa: E501

@@ -30,8 +30,8 @@ from scenarios.loader import load_dict
 
 from .helpers import SPEC, TINY, write_spec
 
-SUBCOMMANDS = {"run", "scenarios", "sweep", "replay", "shrink", "report", "protocol-diagram",
-               "check"}  # fmt: skip
+SUBCOMMANDS = {"run", "scenarios", "sweeps", "sweep", "replay", "shrink", "report",
+               "protocol-diagram", "check"}  # fmt: skip
 SHORT = ["--set", "timing.duration=2"]
 
 

@@ -186,3 +186,84 @@ def test_a_bad_flag_prints_its_subcommands_usage(
     prog = f"desim {usage}".rstrip()
     assert lines[-1].startswith(f"{prog}: error: ") and needle in lines[-1]
     assert [x for x in lines if "error:" in x] == [lines[-1]]
+
+
+# --------------------------------------------------------------------------- listings
+
+
+def test_sweeps_lists_every_builtin_sweep_with_its_runs_and_description(capsys) -> None:
+    from scenarios.cli import main
+    from scenarios.sweep import builtin_sweep_names, load_spec
+
+    assert main(["sweeps"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [line.split()[0] for line in lines] == builtin_sweep_names()
+    for line in lines:
+        name, planned, word, base, *rest = line.split()
+        spec, _ = load_spec(name)
+        assert (int(planned), word, base) == (spec.planned, "runs", spec.base)
+        assert " ".join(rest) == " ".join(spec.description.split())
+
+
+def _shown(capsys, argv: list[str], tmp_path: Path, name: str) -> Path:
+    from scenarios.cli import main
+
+    assert main(argv) == 0
+    out, err = capsys.readouterr()
+    assert err == "" and out.startswith("# ")
+    path = tmp_path / f"{name}.toml"
+    path.write_text(out)
+    return path
+
+
+def test_scenarios_show_prints_every_builtin_resolved_and_it_loads_back_equal(
+    tmp_path: Path, capsys
+) -> None:
+    import tomllib
+
+    from scenarios import builtin_names, load
+
+    for name in builtin_names():
+        path = _shown(capsys, ["scenarios", "--show", name], tmp_path, name)
+        assert load(path) == load(name), name
+        table = tomllib.loads(path.read_text())
+        # Every field is there (defaults filled in), unless it has no value at all.
+        assert {k for k, v in load(name).model_dump().items() if v is not None} == set(table)
+
+
+def test_scenarios_show_applies_set_and_reads_a_file(tmp_path: Path, capsys) -> None:
+    from scenarios import load
+
+    argv = ["scenarios", "--show", "paper-fig5", "--set", "network.loss=0.25"]
+    first = _shown(capsys, argv, tmp_path, "first")
+    assert load(first) == load("paper-fig5", ["network.loss=0.25"])
+    again = _shown(capsys, ["scenarios", "--show", str(first)], tmp_path, "again")
+    assert load(again) == load(first)
+
+
+def test_sweeps_show_prints_every_builtin_resolved_and_it_loads_back_equal(
+    tmp_path: Path, capsys
+) -> None:
+    from scenarios.sweep import builtin_sweep_names, load_spec
+
+    for name in builtin_sweep_names():
+        path = _shown(capsys, ["sweeps", "--show", name], tmp_path, name)
+        assert load_spec(path)[0] == load_spec(name)[0], name
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["scenarios", "--show", "nope"], "scenario 'nope': not a built-in name"),
+        (["scenarios", "--show", "paper-fig5", "--set", "fleet.nope=1"], "fleet.nope"),
+        (["scenarios", "--set", "network.loss=0.1"], "--set 'network.loss=0.1': applies to"),
+        (["sweeps", "--show", "nope"], "sweep 'nope': not a built-in name"),
+    ],
+)
+def test_a_bad_listing_value_is_one_line(argv: list[str], needle: str, capsys) -> None:
+    from scenarios.cli import main
+
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.count("\n") == 1 and needle in err
+    assert err.startswith(f"desim {argv[0]}: error: ")

@@ -2,9 +2,13 @@
 
 from __future__ import annotations
 
+import re
+import tomllib
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pydantic import BaseModel, ValidationError
 
 from scenarios import toml
@@ -87,3 +91,71 @@ def test_one_line_names_the_field_the_value_and_how_many_more():
     line = toml.one_line(err.value, "spec.toml", "sweep")
     assert line.startswith("spec.toml: a: ") and "(got 'x')" in line and "[+1 more]" in line
     assert "\n" not in line
+
+
+# --------------------------------------------------------------------------- writing
+
+
+def test_dumps_writes_tables_arrays_of_tables_and_quoted_keys():
+    data = {
+        "name": 'a "quoted"\nname\twith\x7f and é',
+        "n": 3,
+        "x": 1e-300,
+        "big": 1.5e300,
+        "flag": False,
+        "empty": [],
+        "grid": [[0.0, 1.0], [2.5, -3.0]],
+        "mixed": [1, "two", [3.0], {"four": 4}],
+        "t": {"a.b": {"grid": [0.1, 0.2]}, "plain key": 1, "": "empty key", "inner": {}},
+        "faults": [{"vehicle": 0, "end": None, "sub": {"k": [{"deep": True}]}}, {}],
+    }
+    text = toml.dumps(data)
+    expected = {**data, "faults": [{"vehicle": 0, "sub": {"k": [{"deep": True}]}}, {}]}
+    assert tomllib.loads(text) == expected
+    assert "[[faults]]" in text and '[t."a.b"]' in text and "end" not in text
+
+
+def test_dumps_floats_read_back_bit_for_bit_and_ints_stay_ints():
+    values = [0.1, 1 / 3, 5e-324, 1.7976931348623157e308, -0.0, 1e16, 123456789012345678]
+    back = tomllib.loads(toml.dumps({"v": values}))["v"]
+    assert [repr(x) for x in back] == [repr(x) for x in values]
+    assert [type(x) for x in back] == [type(x) for x in values]
+
+
+def test_dumps_writes_unset_fields_as_comments_only_when_asked():
+    data = {"a": None, "t": {"b": None, "c": 1}}
+    assert tomllib.loads(toml.dumps(data)) == {"t": {"c": 1}}
+    shown = toml.dumps(data, unset=True)
+    assert "# a: unset" in shown and "# b: unset" in shown
+    assert tomllib.loads(shown) == {"t": {"c": 1}}
+
+
+@pytest.mark.parametrize(
+    ("data", "needle"),
+    [
+        ({"v": [1, None]}, "v.1: TOML has no null"),
+        ({"t": {"when": object()}}, "t.when: cannot write object"),
+    ],
+)
+def test_dumps_refuses_what_toml_cannot_hold(data, needle):
+    with pytest.raises(ValueError, match=re.escape(needle)):
+        toml.dumps(data)
+
+
+_SCALARS = (
+    st.booleans()
+    | st.integers(min_value=-(2**63), max_value=2**63 - 1)
+    | st.floats(allow_nan=False)
+    | st.text()
+)
+_VALUES = st.recursive(
+    _SCALARS,
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(st.text(), inner, max_size=4),
+    max_leaves=20,
+)
+
+
+@settings(max_examples=200, derandomize=True, deadline=None)
+@given(st.dictionaries(st.text(), _VALUES, max_size=6))
+def test_dumps_round_trips_any_json_like_table(data):
+    assert tomllib.loads(toml.dumps(data)) == data
