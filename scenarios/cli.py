@@ -55,6 +55,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else Path("out") / scenario.name
     _check_run_out(out)
     result = simulate(scenario, baseline=not args.no_baseline)
+    figure = animation = None
     try:
         with writer_lock(out, f"desim run {scenario.name}"):
             _check_run_out(out)  # again, now that no other writer can change it
@@ -62,9 +63,38 @@ def cmd_run(args: argparse.Namespace) -> int:
             write_shard(out, "run-000000", result.tables())
             write_json(out / "scenario.json", scenario.model_dump(mode="json"))
             write_json(out / "run.json", {"format": FORMATS["run"], "name": scenario.name})
+            # The figures too, while no other writer can replace the tables they show.
+            if args.plot:
+                from analysis.plots import plot_run
+
+                figure = out / f"{scenario.name}.png"
+                plot_run(scenario, result.tables(), figure)
+            if args.animate:
+                from analysis.animate import animate_run
+
+                animation = out / f"{scenario.name}.gif"
+                animate_run(scenario, result.tables(), animation)
     except DatasetInUse as exc:
         raise BadInput(str(exc)) from None
     run = result.run
+    ts = result.timeseries
+    goal_distance: dict[int, float] = {}
+    if len(ts):
+        last = ts[ts["t"] == ts["t"].max()]
+        dist = np.hypot(last["goal_x"] - last["x"], last["goal_y"] - last["y"])
+        goal_distance = {int(v): float(d) for v, d in zip(last["vehicle"], dist, strict=True)}
+    if args.json:
+        parameters = scenario.flat()
+        _print_json({
+            "scenario": scenario.name, "seed": run["seed"], "out": str(out),
+            "vehicles": int(result.final_positions.shape[0]),
+            "duration_s": scenario.timing.duration,
+            "outcome": {k: v for k, v in run.items() if k not in parameters},
+            "goal_distance": {str(v): d for v, d in goal_distance.items()},
+            "figure": None if figure is None else str(figure),
+            "animation": None if animation is None else str(animation),
+        })  # fmt: skip
+        return EXIT_OK
     print(
         f"scenario {scenario.name}: {result.final_positions.shape[0]} vehicles, "
         f"{scenario.timing.duration:g} s simulated in {run['wall_s']:.2f} s wall"
@@ -77,13 +107,10 @@ def cmd_run(args: argparse.Namespace) -> int:
             else ""
         )
     )
-    ts = result.timeseries
-    if len(ts):
-        last = ts[ts["t"] == ts["t"].max()]
-        dist = np.hypot(last["goal_x"] - last["x"], last["goal_y"] - last["y"])
+    if goal_distance:
         print(
             "goal distance per vehicle: "
-            + "  ".join(f"{v}:{d:.4f}" for v, d in zip(last["vehicle"], dist, strict=True))
+            + "  ".join(f"{v}:{d:.4f}" for v, d in goal_distance.items())
         )
     if run.get("faults_injected"):
         lat = ", ".join(
@@ -99,18 +126,10 @@ def cmd_run(args: argparse.Namespace) -> int:
             f"succeeded {run['episodes_succeeded']}"
         )
     print(f"tables written to {out}/")
-    if args.plot:
-        from analysis.plots import plot_run
-
-        png = out / f"{scenario.name}.png"
-        plot_run(scenario, result.tables(), png)
-        print(f"figure written to {png}")
-    if args.animate:
-        from analysis.animate import animate_run
-
-        gif = out / f"{scenario.name}.gif"
-        animate_run(scenario, result.tables(), gif)
-        print(f"animation written to {gif}")
+    if figure is not None:
+        print(f"figure written to {figure}")
+    if animation is not None:
+        print(f"animation written to {animation}")
     return EXIT_OK
 
 
@@ -204,18 +223,37 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         print(f"desim sweep: {exc}", file=sys.stderr)
         return EXIT_FOUND
     rate = report.ran / report.wall_s if report.wall_s > 0 else 0.0
+    status = EXIT_FOUND if (report.error or report.violation) else EXIT_OK
+    if args.json:
+        _print_json({
+            "sweep": report.name, "out": str(out), "planned": report.planned,
+            "complete": report.complete, "ran": report.ran, "remaining": report.remaining,
+            "ok": report.ok, "error": report.error, "violation": report.violation,
+            "wall_s": round(report.wall_s, 3), "runs_per_s": round(rate, 3),
+            "errors": [
+                {"run_id": r, "error": e, "replay": _replay_command(out, r)}
+                for r, e in report.errors
+            ],
+            "resume": f"{report.resume_command()} --resume" if report.remaining else None,
+            "exit_status": status,
+        })  # fmt: skip
+        return status
     print(
         f"sweep {report.name}: {report.complete} of {report.planned} runs complete "
         f"({report.ran} run now, {rate:.1f} runs/s): ok {report.ok}, error {report.error}, "
         f"violation {report.violation}"
     )
     for run_id, error in report.errors[:3]:
-        again = f"desim replay {shlex.quote(str(out))} {run_id}"
+        again = _replay_command(out, run_id)
         print(f"  run {run_id} error: {error}  (replay: {again})")
     if report.remaining:
         print(f"{report.remaining} runs remain; resume with: {report.resume_command()} --resume")
     print(f"dataset written to {out}/")
-    return EXIT_FOUND if (report.error or report.violation) else EXIT_OK
+    return status
+
+
+def _replay_command(out: Path, run_id: int) -> str:
+    return shlex.join(["desim", "replay", str(out), str(run_id)])
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -226,10 +264,23 @@ def cmd_replay(args: argparse.Namespace) -> int:
         report = replay(args.dir, args.run_id, plot=args.plot)
     except ScenarioError as exc:
         raise BadInput(str(exc)) from None
-    print(report.summary())
+    figure = None
     if args.plot and report.result is not None:
-        print(f"figure written to {Path(args.dir) / f'replay-run-{args.run_id}.png'}")
-    return EXIT_OK if report.ok else EXIT_FOUND
+        figure = Path(args.dir) / f"replay-run-{args.run_id}.png"
+    status = EXIT_OK if report.ok else EXIT_FOUND
+    if args.json:
+        _print_json({
+            "dir": args.dir, "run_id": report.run_id, "reproduced": report.ok,
+            "stored_digest": report.stored_digest, "replayed_digest": report.replayed_digest,
+            "n_events": report.n_events, "divergence": report.divergence,
+            "error": report.error, "figure": None if figure is None else str(figure),
+            "exit_status": status,
+        })  # fmt: skip
+        return status
+    print(report.summary())
+    if figure is not None:
+        print(f"figure written to {figure}")
+    return status
 
 
 def cmd_shrink(args: argparse.Namespace) -> int:
@@ -437,6 +488,9 @@ _EPILOG = (
 )
 
 
+_JSON_HELP = "print the summary as one JSON object on stdout, and nothing else there"
+
+
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="desim", description=_DESCRIPTION, epilog=_EPILOG)
     p.add_argument("--version", action=_VersionAction)
@@ -474,6 +528,7 @@ def _parser() -> argparse.ArgumentParser:
         action="store_true",
         help="skip the comparison run without help (same seed)",
     )
+    r.add_argument("--json", action="store_true", help=_JSON_HELP)
     r.set_defaults(fn=cmd_run)
 
     s = command(
@@ -554,6 +609,7 @@ def _parser() -> argparse.ArgumentParser:
         help="override a field of every run, after the spec's own overrides (repeatable; "
         "a resume needs the same ones)",
     )
+    w.add_argument("--json", action="store_true", help=_JSON_HELP)
     w.set_defaults(fn=cmd_sweep)
 
     rp = command(
@@ -565,6 +621,7 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("dir", help="a dataset directory (a sweep or a 'desim run' output)")
     rp.add_argument("run_id", type=_nonneg_int, help="the run's id (the run_id column)")
     rp.add_argument("--plot", action="store_true", help="also write a PNG figure of the replay")
+    rp.add_argument("--json", action="store_true", help=_JSON_HELP)
     rp.set_defaults(fn=cmd_replay)
 
     sh = command(
@@ -745,7 +802,7 @@ def _parser() -> argparse.ArgumentParser:
         metavar="DIR",
         help="write each violation's shortest trace as a replaying pytest file in DIR",
     )
-    c.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    c.add_argument("--json", action="store_true", help=_JSON_HELP)
     c.set_defaults(fn=cmd_check)
     return p
 

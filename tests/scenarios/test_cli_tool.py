@@ -10,6 +10,7 @@ that are one JSON object on stdout.
 from __future__ import annotations
 
 import argparse
+import json
 import re
 import subprocess
 import sys
@@ -267,3 +268,102 @@ def test_a_bad_listing_value_is_one_line(argv: list[str], needle: str, capsys) -
     out, err = capsys.readouterr()
     assert out == "" and err.count("\n") == 1 and needle in err
     assert err.startswith(f"desim {argv[0]}: error: ")
+
+
+# --------------------------------------------------------------------------- --json
+
+SHORT = ["--set", "timing.duration=2"]
+
+
+def _strict(text: str) -> dict:
+    """One JSON object and nothing else; NaN or Infinity (not JSON) refused."""
+
+    def refuse(name: str) -> None:
+        raise ValueError(f"not JSON: {name}")
+
+    summary = json.loads(text, parse_constant=refuse)
+    assert isinstance(summary, dict)
+    return summary
+
+
+def _json_only(capsys) -> dict:
+    return _strict(capsys.readouterr().out)
+
+
+def test_run_json_is_the_runs_row_and_where_it_went(tmp_path: Path, capsys) -> None:
+    import pandas as pd
+
+    from scenarios.cli import main
+
+    out = tmp_path / "one"
+    argv = ["run", "paper-fig5", *SHORT, "--seed", "3", "--out", str(out), "--plot"]
+    assert main([*argv, "--json"]) == 0
+    summary = _json_only(capsys)
+    assert (summary["scenario"], summary["seed"], summary["out"]) == ("paper-fig5", 3, str(out))
+    assert summary["vehicles"] == 3 and summary["duration_s"] == 2.0
+    assert summary["figure"] == str(out / "paper-fig5.png") and summary["animation"] is None
+    row = pd.read_parquet(out / "runs").iloc[0]
+    outcome = summary["outcome"]
+    for key in ("final_cost", "initial_cost", "event_digest", "n_events", "faults_injected"):
+        assert outcome[key] == row[key], key
+    # A fault never detected in 2 s: its latency is NaN in the table, null in JSON.
+    assert outcome["detection_latencies"] == [None]
+    assert "network.loss" not in outcome  # parameters are in scenario.json
+    assert set(summary["goal_distance"]) == {"0", "1", "2"}
+
+
+def test_run_json_prints_nothing_else_on_stdout_of_a_real_process(tmp_path: Path) -> None:
+    out = tmp_path / "one"
+    env = {"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin", "MPLBACKEND": "Agg"}
+    argv = ["run", "paper-fig1", *SHORT, "--out", str(out), "--json", "--plot"]
+    proc = subprocess.run(
+        [sys.executable, "-m", "desim", *argv], capture_output=True, text=True, env=env
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert _strict(proc.stdout)["scenario"] == "paper-fig1"
+
+
+def test_sweep_json_counts_runs_and_lists_errors_with_their_replay(tmp_path: Path, capsys):
+    from scenarios.cli import main
+
+    from .conftest import FAILING_MARGIN, PLANTED
+    from .helpers import TINY, write_spec
+
+    spec = write_spec(
+        tmp_path,
+        {"name": "tiny", "base": "random", "set": TINY, "seed": 3, "replications": 1,
+         "baseline": False, "chunk_size": 1,
+         "factors": {"fleet.margin": [FAILING_MARGIN, 0.05, 0.06]}},
+    )  # fmt: skip
+    out = tmp_path / "ds"
+    argv = ["sweep", str(spec), "--out", str(out), "--workers", "0", "--no-progress", "--json"]
+    assert main([*argv, "--limit", "2"]) == 1
+    summary = _json_only(capsys)
+    assert (summary["planned"], summary["complete"], summary["remaining"]) == (3, 2, 1)
+    assert summary["ok"] + summary["error"] + summary["violation"] == 2
+    assert summary["exit_status"] == 1 and summary["error"] == 1
+    (err,) = summary["errors"]
+    assert PLANTED in err["error"] and err["replay"] == f"desim replay {out} {err['run_id']}"
+    assert summary["resume"] == f"desim sweep {spec} --out {out} --resume"
+    assert main(argv) == 1
+    again = _json_only(capsys)
+    assert (again["complete"], again["remaining"], again["resume"]) == (3, 0, None)
+
+
+def test_replay_json_reports_the_digests(tmp_path: Path, capsys) -> None:
+    from scenarios.cli import main
+
+    out = tmp_path / "one"
+    assert main(["run", "paper-fig1", *SHORT, "--out", str(out), "--no-baseline"]) == 0
+    capsys.readouterr()
+    assert main(["replay", str(out), "0", "--json"]) == 0
+    summary = _json_only(capsys)
+    assert summary["reproduced"] is True and summary["exit_status"] == 0
+    assert summary["stored_digest"] == summary["replayed_digest"] is not None
+    assert summary["divergence"] is None and summary["run_id"] == 0
+
+
+def test_every_summary_command_has_json() -> None:
+    commands = _commands()
+    for name in ("run", "sweep", "check", "replay"):
+        assert "--json" in commands[name]._option_string_actions, name
