@@ -53,13 +53,20 @@ def cmd_run(args: argparse.Namespace) -> int:
     scenario = _scenario(args)
     _check_name(scenario.name)
     out = Path(args.out) if args.out else Path("out") / scenario.name
-    _check_run_out(out)
+    _previous_run(out, scenario.name)  # refuse before simulating
     result = simulate(scenario, baseline=not args.no_baseline)
     figure = animation = None
     try:
         with writer_lock(out, f"desim run {scenario.name}"):
-            _check_run_out(out)  # again, now that no other writer can change it
-            clean_temporaries(out)
+            clean_temporaries(out)  # our own names only; no other writer is alive
+            # Again, now that no other writer can change it: an earlier run's files go,
+            # all but its run.json, which the new one replaces last, so a directory cut
+            # short here is still recognized (and replaced) as this scenario's run.
+            for path in _previous_run(out, scenario.name):
+                if path.name != "run.json" or path.parent != out:
+                    path.unlink()
+                    if path.parent != out and not any(path.parent.iterdir()):
+                        path.parent.rmdir()  # a table this run may not write
             write_shard(out, "run-000000", result.tables())
             write_json(out / "scenario.json", scenario.model_dump(mode="json"))
             write_json(out / "run.json", {"format": FORMATS["run"], "name": scenario.name})
@@ -182,17 +189,61 @@ def _check_name(name: str) -> None:
         raise BadInput(f"name={name!r}: may not contain '/', '\\', '..' or start with '.'")
 
 
-def _check_run_out(out: Path) -> None:
-    """``desim run`` writes into an empty directory or over an earlier ``desim run``'s."""
-    from desim.dataset import LOCK_NAME
+def _previous_run(out: Path, name: str) -> list[Path]:
+    """The files of an earlier ``desim run`` of scenario ``name`` in ``out``, which a new
+    run replaces whole (none for a missing or empty directory).
 
+    A run's files are its dataset (run.json, scenario.json, one shard per table and its
+    manifest), its figure and animation (NAME.png, NAME.gif), and what other commands
+    write beside them by default (``desim report``'s report.html, ``desim replay
+    --plot``'s replay-run-0.png): left beside new tables they would describe the old
+    run. Anything else is refused (BadInput), so nothing desim did not write is deleted:
+    a file that is not one of these, a sweep, a run of another scenario.
+    """
+    import json
+
+    from desim.dataset import LOCK_NAME, MANIFEST_DIR, TABLES
+    from scenarios.dataset import is_own_temporary
+
+    label = f"--out {str(out)!r}"
     if out.exists() and not out.is_dir():
-        raise BadInput(f"--out {str(out)!r}: exists and is not a directory")
+        raise BadInput(f"{label}: exists and is not a directory")
+    if not out.is_dir():
+        return []
     if (out / "sweep.json").exists():
-        raise BadInput(f"--out {str(out)!r}: holds a sweep; desim run writes one-run datasets")
-    if out.is_dir() and not (out / "run.json").is_file():
-        if any(p.name != LOCK_NAME for p in out.iterdir()):
-            raise BadInput(f"--out {str(out)!r}: not empty and not a desim run dataset")
+        raise BadInput(f"{label}: holds a sweep; desim run writes one-run datasets")
+    entries = sorted(p for p in out.iterdir() if p.name != LOCK_NAME)
+    if not entries:
+        return []
+    if not (out / "run.json").is_file():
+        raise BadInput(f"{label}: not empty and not a desim run dataset")
+    try:
+        stored = json.loads((out / "run.json").read_text())["name"]
+    except (OSError, ValueError, KeyError, TypeError):
+        raise BadInput(f"{label}: its run.json is unreadable; use another --out") from None
+    if stored != name:
+        raise BadInput(
+            f"{label}: holds a run of {stored!r}, not {name!r}; use another --out or remove it"
+        )
+    top = {"run.json", "scenario.json", f"{name}.png", f"{name}.gif", "report.html",
+           "replay-run-0.png"}  # fmt: skip
+    inner = {MANIFEST_DIR: "run-000000.json", **{t: "run-000000.parquet" for t in TABLES}}
+    files: list[Path] = []
+    for path in entries:
+        found = [path]
+        if path.is_dir() and path.name in inner:
+            found = sorted(path.iterdir())
+            ours = [p.name == inner[path.name] or is_own_temporary(out, p) for p in found]
+        else:
+            ours = [path.is_file() and (path.name in top or is_own_temporary(out, path))]
+        for p, own in zip(found, ours, strict=True):
+            if not own:
+                raise BadInput(
+                    f"{label}: holds {str(p.relative_to(out))!r}, which desim run did not "
+                    "write; move it or use another --out"
+                )
+        files += found
+    return files
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -508,7 +559,8 @@ def _parser() -> argparse.ArgumentParser:
         "Simulate one scenario (and, with help on, the same run without help for "
         "comparison), print a summary and write a one-run dataset: its Parquet tables, "
         "run.json and scenario.json, and with --plot / --animate a figure and an "
-        "animation.",
+        "animation. A directory holding an earlier run of the same scenario is replaced "
+        "whole (tables, figures, report); any other non-empty directory is refused.",
     )
     r.add_argument(
         "scenario", help="a built-in scenario name (see 'desim scenarios') or a TOML file"

@@ -33,6 +33,7 @@ __all__ = [
     "atomic_write_bytes",
     "clean_temporaries",
     "encode_table",
+    "is_own_temporary",
     "write_json",
     "write_shard",
 ]
@@ -115,6 +116,16 @@ def write_shard(
         atomic_write_bytes(out / table / f"{shard}.parquet", blobs[table])
     write_json(out / MANIFEST_DIR / f"{shard}.json", manifest)
     return manifest
+
+
+def is_own_temporary(out: Path, path: Path) -> bool:
+    """Whether ``path`` (in ``out`` or one of its table or manifest folders) is a temporary
+    this module names, the only kind :func:`clean_temporaries` removes."""
+    folder = path.parent.name if path.parent != out else None
+    kind = "top" if folder is None else "manifest" if folder == MANIFEST_DIR else "table"
+    if folder is not None and (path.parent.parent != out or folder not in (*TABLES, MANIFEST_DIR)):
+        return False
+    return bool(_OWN_TMP[kind].match(path.name))
 
 
 def clean_temporaries(out: Path) -> int:

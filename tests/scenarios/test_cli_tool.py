@@ -367,3 +367,98 @@ def test_every_summary_command_has_json() -> None:
     commands = _commands()
     for name in ("run", "sweep", "check", "replay"):
         assert "--json" in commands[name]._option_string_actions, name
+
+
+# --------------------------------------------------------------------------- run's --out
+
+
+def _files(out: Path) -> list[str]:
+    return sorted(str(p.relative_to(out)) for p in out.rglob("*") if p.is_file())
+
+
+def test_a_run_replaces_the_previous_run_of_its_scenario_whole(tmp_path: Path, capsys):
+    import pandas as pd
+
+    from desim.dataset import verify
+    from scenarios.cli import main
+
+    out = tmp_path / "one"
+    first = ["run", "paper-fig1", *SHORT, "--seed", "1", "--out", str(out), "--plot"]
+    assert main([*first, "--animate"]) == 0
+    (out / "report.html").write_text("<!doctype html> the first run's report")
+    (out / "replay-run-0.png").write_bytes(b"the first run's replay")
+    assert main(["run", "paper-fig1", *SHORT, "--seed", "2", "--out", str(out)]) == 0
+    capsys.readouterr()
+    # Nothing of the first run is left: no figure, animation, report or replay beside the
+    # second run's tables, and the directory verifies as one run.
+    alone = tmp_path / "alone"
+    assert main(["run", "paper-fig1", *SHORT, "--seed", "2", "--out", str(alone)]) == 0
+    assert _files(out) == _files(alone)
+    assert "paper-fig1.png" not in _files(out) and "report.html" not in _files(out)
+    assert pd.read_parquet(out / "runs")["seed"].tolist() == [2]
+    assert verify(out) is not None
+
+
+def test_a_run_cut_short_while_replacing_is_replaced_by_the_next(tmp_path: Path, capsys):
+    from desim.dataset import verify
+    from scenarios.cli import main
+
+    out = tmp_path / "one"
+    argv = ["run", "paper-fig1", *SHORT, "--out", str(out), "--no-baseline"]
+    assert main(argv) == 0
+    # What a crash between removing the old files and writing the new ones leaves: the
+    # old run.json, part of a shard, and a writer's temporary.
+    for name in ("scenario.json", "manifest/run-000000.json", "events/run-000000.parquet"):
+        (out / name).unlink()
+    (out / "events" / ".tmp-run-000000.parquet.12345").write_bytes(b"partial")
+    assert main(argv) == 0
+    capsys.readouterr()
+    assert ".tmp" not in " ".join(_files(out)) and verify(out) is not None
+
+
+@pytest.mark.parametrize(
+    ("plant", "needle"),
+    [
+        ({"notes.txt": "mine"}, "holds 'notes.txt', which desim run did not write"),
+        ({"runs/extra.parquet": "x"}, "holds 'runs/extra.parquet', which desim run did not"),
+        ({"paper-fig5.png": "x"}, "holds 'paper-fig5.png', which desim run did not write"),
+        ({"figures/a.png": "x"}, "holds 'figures', which desim run did not write"),
+        ({"runs/.tmp-mine": "x"}, "holds 'runs/.tmp-mine', which desim run did not write"),
+    ],
+)
+def test_a_run_refuses_to_delete_a_file_it_did_not_write(
+    tmp_path: Path, capsys, monkeypatch: pytest.MonkeyPatch, plant: dict, needle: str
+) -> None:
+    import desim.engine
+    from scenarios.cli import main
+
+    out = tmp_path / "one"
+    argv = ["run", "paper-fig1", *SHORT, "--out", str(out), "--no-baseline"]
+    assert main(argv) == 0
+    for name, text in plant.items():
+        (out / name).parent.mkdir(exist_ok=True)
+        (out / name).write_text(text)
+    before = {p: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    capsys.readouterr()
+
+    def not_run(*args, **kwargs):
+        raise AssertionError("simulated although --out is refused")
+
+    monkeypatch.setattr(desim.engine, "simulate", not_run)
+    assert main(argv) == 2
+    out_text, err = capsys.readouterr()
+    assert out_text == "" and err.count("\n") == 1 and needle in err and str(out) in err
+    assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+
+def test_a_run_refuses_a_directory_holding_another_scenarios_run(tmp_path: Path, capsys):
+    from scenarios.cli import main
+
+    out = tmp_path / "one"
+    assert main(["run", "paper-fig1", *SHORT, "--out", str(out), "--no-baseline"]) == 0
+    before = _files(out)
+    capsys.readouterr()
+    assert main(["run", "paper-fig4", *SHORT, "--out", str(out), "--no-baseline"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "holds a run of 'paper-fig1', not 'paper-fig4'" in err
+    assert _files(out) == before
