@@ -100,7 +100,7 @@ class DaskEngine:
         try:
             from distributed import Client, LocalCluster
         except ImportError:
-            raise SweepError("Dask engine needs `pip install 'desim[dask]'`") from None
+            raise SweepError("the Dask engine needs: pip install 'desim[dask]'") from None
         self.cluster = None
         if scheduler is not None:
             check_scheduler_address(scheduler)

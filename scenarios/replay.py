@@ -107,7 +107,7 @@ def load_run(directory: str | Path, run_id: int) -> StoredRun:
         shard, seed, baseline = f"chunk-{chunk:06d}", root, bool(meta["spec"]["baseline"])
     elif (d / "scenario.json").is_file():
         if run_id != 0:
-            raise ReplayError(f"{d}: a `desim run` directory holds run_id=0 only, got {run_id}")
+            raise ReplayError(f"{d}: a desim run directory holds run_id=0 only, got {run_id}")
         scenario = load_dict(json.loads((d / "scenario.json").read_text()), str(d))
         seq, shard = run_seed_sequence(scenario.seed), "run-000000"
         seed, baseline = scenario.seed, False  # the digest does not depend on the baseline

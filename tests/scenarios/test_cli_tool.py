@@ -462,3 +462,35 @@ def test_a_run_refuses_a_directory_holding_another_scenarios_run(tmp_path: Path,
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "holds a run of 'paper-fig1', not 'paper-fig4'" in err
     assert _files(out) == before
+
+
+# --------------------------------------------------------------------------- bad input
+
+
+@pytest.mark.parametrize(
+    ("argv", "needles"),
+    [
+        (["replay", "{run}", "5"], ["run_id=0 only, got 5"]),
+        (["replay", "{tmp}/nope", "0"], ["nope", "not a dataset"]),
+        (["run", "paper-fig1", "--set", "timing.duration=abc"], ["timing.duration", "'abc'"]),
+        (["run", "paper-fig1", "--out", "{run}/runs"], ["--out", "runs"]),
+        (["sweep", "smoke", "--scheduler", "tcp://h:x", "--out", "{tmp}/s"], ["--scheduler"]),
+        (["sweeps", "--show", "{run}/run.json"], ["run.json", "invalid TOML"]),
+    ],
+)
+def test_bad_input_is_one_line_naming_the_flag_and_value_without_markup(
+    tmp_path: Path, capsys, argv: list[str], needles: list[str]
+) -> None:
+    from scenarios.cli import main
+
+    run = tmp_path / "run"
+    assert main(["run", "paper-fig1", *SHORT, "--out", str(run), "--no-baseline"]) == 0
+    capsys.readouterr()
+    before = _files(tmp_path)
+    argv = [a.replace("{run}", str(run)).replace("{tmp}", str(tmp_path)) for a in argv]
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.count("\n") == 1 and err.startswith(f"desim {argv[0]}: error: ")
+    assert all(n in err for n in needles), err
+    assert "`" not in err
+    assert _files(tmp_path) == before
