@@ -494,3 +494,20 @@ def test_bad_input_is_one_line_naming_the_flag_and_value_without_markup(
     assert all(n in err for n in needles), err
     assert "`" not in err
     assert _files(tmp_path) == before
+
+
+def test_every_desim_command_the_readme_shows_parses() -> None:
+    import shlex
+
+    from scenarios.cli import _parse
+
+    blocks = re.findall(r"```bash\n(.*?)```", (ROOT / "README.md").read_text(), re.DOTALL)
+    lines = [ln for b in blocks for ln in b.splitlines() if ln.startswith("desim ")]
+    assert len(lines) >= 15
+    for line in lines:
+        words = shlex.split(line, comments=True)
+        words = words[: words.index(">")] if ">" in words else words
+        if words[1:] == ["--version"]:
+            continue
+        args = _parse(words[1:])  # argparse exits 2 on a flag the CLI does not have
+        assert args.command == words[1], line
