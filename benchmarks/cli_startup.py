@@ -7,7 +7,7 @@ difference (what desim itself costs) and the load average, since the machine is 
 The target is 0.3 s of wall for ``--help``.
 
     python benchmarks/cli_startup.py
-    python benchmarks/cli_startup.py --repeat 20 --args "run --help"
+    python benchmarks/cli_startup.py --repeat 20 --args="run --help"
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ def measure(argv: list[str], repeat: int) -> tuple[float, float]:
     for _ in range(repeat):
         before = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
-        subprocess.run(argv, env=env, stdout=subprocess.DEVNULL, check=True)
+        subprocess.run(argv, env=env, cwd=ROOT, stdout=subprocess.DEVNULL, check=True)
         walls.append(time.perf_counter() - t0)
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
         cpus.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)

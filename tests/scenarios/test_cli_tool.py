@@ -26,11 +26,17 @@ HEAVY = ("numpy", "pandas", "scipy", "matplotlib", "simpy", "shapely", "pydantic
          "numba", "networkx", "protocol", "desim.engine", "scenarios.loader")  # fmt: skip
 
 
-def _python(code: str, *args: str) -> subprocess.CompletedProcess[str]:
-    env = {"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"}
+def _run(argv: list[str], **env: str) -> subprocess.CompletedProcess[str]:
+    """``argv`` in a fresh interpreter importing this checkout (cwd too: ``-m`` and ``-c``
+    put it first on sys.path)."""
+    env = {"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin", **env}
     return subprocess.run(
-        [sys.executable, *args, "-c", code], capture_output=True, text=True, env=env, check=False
+        [sys.executable, *argv], capture_output=True, text=True, env=env, cwd=ROOT, check=False
     )
+
+
+def _python(code: str) -> subprocess.CompletedProcess[str]:
+    return _run(["-c", code])
 
 
 # --------------------------------------------------------------------------- start-up
@@ -108,12 +114,10 @@ def test_version_names_the_release_and_the_code_version(capsys) -> None:
 
 @pytest.mark.parametrize("module", ["desim", "scenarios.cli"])
 def test_python_m_desim_is_the_desim_command(module: str) -> None:
-    env = {"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"}
-    run = [sys.executable, "-m", module]
-    version = subprocess.run([*run, "--version"], capture_output=True, text=True, env=env)
+    version = _run(["-m", module, "--version"])
     assert version.returncode == 0 and version.stdout.startswith("desim ")
     assert "(code " in version.stdout and version.stderr == ""
-    bad = subprocess.run([*run, "teleport"], capture_output=True, text=True, env=env)
+    bad = _run(["-m", module, "teleport"])
     assert bad.returncode == 2 and "invalid choice: 'teleport'" in bad.stderr
     assert bad.stderr.startswith("usage: desim")
 
@@ -314,11 +318,8 @@ def test_run_json_is_the_runs_row_and_where_it_went(tmp_path: Path, capsys) -> N
 
 def test_run_json_prints_nothing_else_on_stdout_of_a_real_process(tmp_path: Path) -> None:
     out = tmp_path / "one"
-    env = {"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin", "MPLBACKEND": "Agg"}
     argv = ["run", "paper-fig1", *SHORT, "--out", str(out), "--json", "--plot"]
-    proc = subprocess.run(
-        [sys.executable, "-m", "desim", *argv], capture_output=True, text=True, env=env
-    )
+    proc = _run(["-m", "desim", *argv], MPLBACKEND="Agg")
     assert proc.returncode == 0, proc.stderr
     assert _strict(proc.stdout)["scenario"] == "paper-fig1"
 
