@@ -15,8 +15,7 @@ import shlex
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-
-import numpy as np
+from typing import Any
 
 __all__ = ["main"]
 
@@ -30,6 +29,9 @@ class BadInput(Exception):
 #: protocol.fsm.VARIANTS by name, spelt out: importing protocol would slow every command
 #: down (tests/scenarios/test_cli.py keeps the two equal).
 VARIANT_NAMES = ("paper", "hardened", "robust")
+#: The subcommands in the order --help lists them (the tests walk each one's options).
+COMMANDS = ("run", "scenarios", "sweeps", "sweep", "replay", "shrink", "report", "protocol-diagram",
+            "check")  # fmt: skip
 
 
 def _scenario(args: argparse.Namespace):
@@ -42,6 +44,8 @@ def _scenario(args: argparse.Namespace):
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from desim.dataset import FORMATS, DatasetInUse, writer_lock
     from desim.engine import simulate
     from scenarios.dataset import clean_temporaries, write_json, write_shard
@@ -49,18 +53,55 @@ def cmd_run(args: argparse.Namespace) -> int:
     scenario = _scenario(args)
     _check_name(scenario.name)
     out = Path(args.out) if args.out else Path("out") / scenario.name
-    _check_run_out(out)
+    _previous_run(out, scenario.name)  # refuse before simulating
     result = simulate(scenario, baseline=not args.no_baseline)
+    figure = animation = None
     try:
         with writer_lock(out, f"desim run {scenario.name}"):
-            _check_run_out(out)  # again, now that no other writer can change it
-            clean_temporaries(out)
+            clean_temporaries(out)  # our own names only; no other writer is alive
+            # Again, now that no other writer can change it: an earlier run's files go,
+            # all but its run.json, which the new one replaces last, so a directory cut
+            # short here is still recognized (and replaced) as this scenario's run.
+            for path in _previous_run(out, scenario.name):
+                if path.name != "run.json" or path.parent != out:
+                    path.unlink()
+                    if path.parent != out and not any(path.parent.iterdir()):
+                        path.parent.rmdir()  # a table this run may not write
             write_shard(out, "run-000000", result.shard())
             write_json(out / "scenario.json", scenario.model_dump(mode="json"))
             write_json(out / "run.json", {"format": FORMATS["run"], "name": scenario.name})
+            # The figures too, while no other writer can replace the tables they show.
+            if args.plot:
+                from analysis.plots import plot_run
+
+                figure = out / f"{scenario.name}.png"
+                plot_run(scenario, result.tables(), figure)
+            if args.animate:
+                from analysis.animate import animate_run
+
+                animation = out / f"{scenario.name}.gif"
+                animate_run(scenario, result.tables(), animation)
     except DatasetInUse as exc:
         raise BadInput(str(exc)) from None
     run = result.run
+    ts = result.timeseries
+    goal_distance: dict[int, float] = {}
+    if len(ts):
+        last = ts[ts["t"] == ts["t"].max()]
+        dist = np.hypot(last["goal_x"] - last["x"], last["goal_y"] - last["y"])
+        goal_distance = {int(v): float(d) for v, d in zip(last["vehicle"], dist, strict=True)}
+    if args.json:
+        parameters = scenario.flat()
+        _print_json({
+            "scenario": scenario.name, "seed": run["seed"], "out": str(out),
+            "vehicles": int(result.final_positions.shape[0]),
+            "duration_s": scenario.timing.duration,
+            "outcome": {k: v for k, v in run.items() if k not in parameters},
+            "goal_distance": {str(v): d for v, d in goal_distance.items()},
+            "figure": None if figure is None else str(figure),
+            "animation": None if animation is None else str(animation),
+        })  # fmt: skip
+        return EXIT_OK
     print(
         f"scenario {scenario.name}: {result.final_positions.shape[0]} vehicles, "
         f"{scenario.timing.duration:g} s simulated in {run['wall_s']:.2f} s wall"
@@ -73,13 +114,10 @@ def cmd_run(args: argparse.Namespace) -> int:
             else ""
         )
     )
-    ts = result.timeseries
-    if len(ts):
-        last = ts[ts["t"] == ts["t"].max()]
-        dist = np.hypot(last["goal_x"] - last["x"], last["goal_y"] - last["y"])
+    if goal_distance:
         print(
             "goal distance per vehicle: "
-            + "  ".join(f"{v}:{d:.4f}" for v, d in zip(last["vehicle"], dist, strict=True))
+            + "  ".join(f"{v}:{d:.4f}" for v, d in goal_distance.items())
         )
     if run.get("faults_injected"):
         lat = ", ".join(
@@ -95,27 +133,53 @@ def cmd_run(args: argparse.Namespace) -> int:
             f"succeeded {run['episodes_succeeded']}"
         )
     print(f"tables written to {out}/")
-    if args.plot:
-        from analysis.plots import plot_run
-
-        png = out / f"{scenario.name}.png"
-        plot_run(scenario, result.tables(), png)
-        print(f"figure written to {png}")
-    if args.animate:
-        from analysis.animate import animate_run
-
-        gif = out / f"{scenario.name}.gif"
-        animate_run(scenario, result.tables(), gif)
-        print(f"animation written to {gif}")
+    if figure is not None:
+        print(f"figure written to {figure}")
+    if animation is not None:
+        print(f"animation written to {animation}")
     return EXIT_OK
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:
+    from scenarios import toml
     from scenarios.loader import builtin_names, load
 
+    if args.show is not None:
+        scenario = _scenario(argparse.Namespace(scenario=args.show, set=args.set, seed=None))
+        print(
+            f"# {args.show}: the scenario as desim runs it, every field with its default "
+            "filled in\n# (a field marked unset has no value). desim run FILE reads it back.\n"
+        )
+        print(toml.dumps(scenario.model_dump(mode="json"), unset=True), end="")
+        return EXIT_OK
+    if args.set:
+        raise BadInput(f"--set {args.set[0]!r}: applies to --show NAME only")
     for name in builtin_names():
         sc = load(name)
         print(f"{name:14s} {sc.fleet.size:4d} vehicles  {sc.description}")
+    return EXIT_OK
+
+
+def cmd_sweeps(args: argparse.Namespace) -> int:
+    from scenarios import toml
+    from scenarios.loader import ScenarioError
+    from scenarios.sweep import builtin_sweep_names, load_spec
+
+    if args.show is not None:
+        try:
+            spec, _ = load_spec(args.show)
+        except ScenarioError as exc:
+            raise BadInput(str(exc)) from None
+        print(
+            f"# {args.show}: the sweep spec as desim reads it, every field with its default "
+            "filled in\n# (a field marked unset has no value). desim sweep FILE reads it "
+            "back.\n"
+        )
+        print(toml.dumps(spec.model_dump(mode="json"), unset=True), end="")
+        return EXIT_OK
+    for name in builtin_sweep_names():
+        spec, _ = load_spec(name)
+        print(f"{name:16s} {spec.planned:6d} runs  {spec.base:14s} {spec.description}")
     return EXIT_OK
 
 
@@ -125,17 +189,61 @@ def _check_name(name: str) -> None:
         raise BadInput(f"name={name!r}: may not contain '/', '\\', '..' or start with '.'")
 
 
-def _check_run_out(out: Path) -> None:
-    """``desim run`` writes into an empty directory or over an earlier ``desim run``'s."""
-    from desim.dataset import LOCK_NAME
+def _previous_run(out: Path, name: str) -> list[Path]:
+    """The files of an earlier ``desim run`` of scenario ``name`` in ``out``, which a new
+    run replaces whole (none for a missing or empty directory).
 
+    A run's files are its dataset (run.json, scenario.json, one shard per table and its
+    manifest), its figure and animation (NAME.png, NAME.gif), and what other commands
+    write beside them by default (``desim report``'s report.html, ``desim replay
+    --plot``'s replay-run-0.png): left beside new tables they would describe the old
+    run. Anything else is refused (BadInput), so nothing desim did not write is deleted:
+    a file that is not one of these, a sweep, a run of another scenario.
+    """
+    import json
+
+    from desim.dataset import LOCK_NAME, MANIFEST_DIR, TABLES
+    from scenarios.dataset import is_own_temporary
+
+    label = f"--out {str(out)!r}"
     if out.exists() and not out.is_dir():
-        raise BadInput(f"--out {str(out)!r}: exists and is not a directory")
+        raise BadInput(f"{label}: exists and is not a directory")
+    if not out.is_dir():
+        return []
     if (out / "sweep.json").exists():
-        raise BadInput(f"--out {str(out)!r}: holds a sweep; desim run writes one-run datasets")
-    if out.is_dir() and not (out / "run.json").is_file():
-        if any(p.name != LOCK_NAME for p in out.iterdir()):
-            raise BadInput(f"--out {str(out)!r}: not empty and not a desim run dataset")
+        raise BadInput(f"{label}: holds a sweep; desim run writes one-run datasets")
+    entries = sorted(p for p in out.iterdir() if p.name != LOCK_NAME)
+    if not entries:
+        return []
+    if not (out / "run.json").is_file():
+        raise BadInput(f"{label}: not empty and not a desim run dataset")
+    try:
+        stored = json.loads((out / "run.json").read_text())["name"]
+    except (OSError, ValueError, KeyError, TypeError):
+        raise BadInput(f"{label}: its run.json is unreadable; use another --out") from None
+    if stored != name:
+        raise BadInput(
+            f"{label}: holds a run of {stored!r}, not {name!r}; use another --out or remove it"
+        )
+    top = {"run.json", "scenario.json", f"{name}.png", f"{name}.gif", "report.html",
+           "replay-run-0.png"}  # fmt: skip
+    inner = {MANIFEST_DIR: "run-000000.json", **{t: "run-000000.parquet" for t in TABLES}}
+    files: list[Path] = []
+    for path in entries:
+        found = [path]
+        if path.is_dir() and path.name in inner:
+            found = sorted(path.iterdir())
+            ours = [p.name == inner[path.name] or is_own_temporary(out, p) for p in found]
+        else:
+            ours = [path.is_file() and (path.name in top or is_own_temporary(out, path))]
+        for p, own in zip(found, ours, strict=True):
+            if not own:
+                raise BadInput(
+                    f"{label}: holds {str(p.relative_to(out))!r}, which desim run did not "
+                    "write; move it or use another --out"
+                )
+        files += found
+    return files
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -166,18 +274,37 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         print(f"desim sweep: {exc}", file=sys.stderr)
         return EXIT_FOUND
     rate = report.ran / report.wall_s if report.wall_s > 0 else 0.0
+    status = EXIT_FOUND if (report.error or report.violation) else EXIT_OK
+    if args.json:
+        _print_json({
+            "sweep": report.name, "out": str(out), "planned": report.planned,
+            "complete": report.complete, "ran": report.ran, "remaining": report.remaining,
+            "ok": report.ok, "error": report.error, "violation": report.violation,
+            "wall_s": round(report.wall_s, 3), "runs_per_s": round(rate, 3),
+            "errors": [
+                {"run_id": r, "error": e, "replay": _replay_command(out, r)}
+                for r, e in report.errors
+            ],
+            "resume": f"{report.resume_command()} --resume" if report.remaining else None,
+            "exit_status": status,
+        })  # fmt: skip
+        return status
     print(
         f"sweep {report.name}: {report.complete} of {report.planned} runs complete "
         f"({report.ran} run now, {rate:.1f} runs/s): ok {report.ok}, error {report.error}, "
         f"violation {report.violation}"
     )
     for run_id, error in report.errors[:3]:
-        again = f"desim replay {shlex.quote(str(out))} {run_id}"
+        again = _replay_command(out, run_id)
         print(f"  run {run_id} error: {error}  (replay: {again})")
     if report.remaining:
         print(f"{report.remaining} runs remain; resume with: {report.resume_command()} --resume")
     print(f"dataset written to {out}/")
-    return EXIT_FOUND if (report.error or report.violation) else EXIT_OK
+    return status
+
+
+def _replay_command(out: Path, run_id: int) -> str:
+    return shlex.join(["desim", "replay", str(out), str(run_id)])
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -188,10 +315,23 @@ def cmd_replay(args: argparse.Namespace) -> int:
         report = replay(args.dir, args.run_id, plot=args.plot)
     except ScenarioError as exc:
         raise BadInput(str(exc)) from None
-    print(report.summary())
+    figure = None
     if args.plot and report.result is not None:
-        print(f"figure written to {Path(args.dir) / f'replay-run-{args.run_id}.png'}")
-    return EXIT_OK if report.ok else EXIT_FOUND
+        figure = Path(args.dir) / f"replay-run-{args.run_id}.png"
+    status = EXIT_OK if report.ok else EXIT_FOUND
+    if args.json:
+        _print_json({
+            "dir": args.dir, "run_id": report.run_id, "reproduced": report.ok,
+            "stored_digest": report.stored_digest, "replayed_digest": report.replayed_digest,
+            "n_events": report.n_events, "divergence": report.divergence,
+            "error": report.error, "figure": None if figure is None else str(figure),
+            "exit_status": status,
+        })  # fmt: skip
+        return status
+    print(report.summary())
+    if figure is not None:
+        print(f"figure written to {figure}")
+    return status
 
 
 def cmd_shrink(args: argparse.Namespace) -> int:
@@ -232,6 +372,26 @@ def cmd_protocol_diagram(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _print_json(summary: dict[str, Any]) -> None:
+    """A ``--json`` summary: one object on stdout, NaN and infinities as null (strict
+    JSON has neither), numpy scalars as plain numbers."""
+    import json
+    import math
+
+    def plain(x: Any) -> Any:
+        if isinstance(x, dict):
+            return {str(k): plain(v) for k, v in x.items()}
+        if isinstance(x, list | tuple):
+            return [plain(v) for v in x]
+        if hasattr(x, "item") and callable(x.item):  # a numpy scalar
+            x = x.item()
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        return x
+
+    print(json.dumps(plain(summary), indent=2, allow_nan=False, default=str))
+
+
 def _budget(text: str) -> int | tuple[int, ...]:
     """``2`` (every requester) or ``2,1`` (one per requester): non-negative integers."""
     try:
@@ -246,7 +406,6 @@ def _budget(text: str) -> int | tuple[int, ...]:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
-    import shlex
     import time
 
     from protocol.checker import explore
@@ -292,23 +451,14 @@ def cmd_check(args: argparse.Namespace) -> int:
         raise BadInput(str(exc)) from None
     if tty:
         print(f"\r{' ' * 70}\r", end="", file=sys.stderr)
-    if args.json:
-        import json
-
-        print(json.dumps({
-            "variant": report.variant, "options": dict(report.options),
-            "states": report.states, "transitions": report.transitions,
-            "complete": report.complete, "seconds": round(time.perf_counter() - t0, 3),
-            "counts": dict(report.counts),
-            "violations": [{"property": v.property, "detail": v.detail, "trace": list(v.trace)}
-                           for v in report.violations],
-        }, indent=2))  # fmt: skip
-    else:
-        print(report.summary())
+    seconds = round(time.perf_counter() - t0, 3)
+    written: list[Path] = []
     if args.regression and report.violations:
         out = Path(args.regression)
         out.mkdir(parents=True, exist_ok=True)
-        command = "desim check " + " ".join(shlex.quote(a) for a in sys.argv[2:])
+        # The command as this call was given it (main's argv, not sys.argv: called from
+        # Python the two differ), so the generated test names what reproduces it.
+        command = shlex.join(["desim", "check", *args.command_args])
         replay_model = {k: v for k, v in model.items() if k != "max_polls"}
         replay_model["max_polls"] = report.options["max_polls"]
         for cx in report.violations:
@@ -319,102 +469,274 @@ def cmd_check(args: argparse.Namespace) -> int:
             tmp = path.with_suffix(".py.tmp")
             tmp.write_text(text)
             tmp.replace(path)
+            written.append(path)
+    if args.json:
+        # One JSON object and nothing else on stdout: the test files are listed inside it.
+        _print_json({
+            "variant": report.variant, "options": dict(report.options),
+            "states": report.states, "transitions": report.transitions,
+            "complete": report.complete, "seconds": seconds, "exit_status": report.exit_code,
+            "counts": dict(report.counts),
+            "violations": [{"property": v.property, "detail": v.detail, "trace": list(v.trace)}
+                           for v in report.violations],
+            "regression_tests": [str(p) for p in written],
+        })  # fmt: skip
+    else:
+        print(report.summary())
+        for path in written:
             print(f"regression test written to {path}")
     return report.exit_code
 
 
+def version_text() -> str:
+    """``desim 0.1.0 (code 0123456789abcdef)``: the installed distribution's version and
+    the hash of the sources actually imported (``desim.dataset.code_version``, the one a
+    dataset's manifests record), which also tells apart two checkouts of one release."""
+    from importlib import metadata
+
+    from desim.dataset import code_version
+
+    try:
+        release = metadata.version("desim")
+    except metadata.PackageNotFoundError:
+        release = "(not installed)"
+    return f"desim {release} (code {code_version()})"
+
+
+class _VersionAction(argparse.Action):
+    # argparse's own "version" action wants the text when the parser is built; computing
+    # it (a hash of the sources, pyarrow imported) is left until --version is asked for.
+    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs: object) -> None:
+        super().__init__(
+            option_strings,
+            dest,
+            nargs=0,
+            default=argparse.SUPPRESS,
+            help="print the version and the code version, then exit",
+        )
+
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: object,
+        option_string: str | None = None,
+    ) -> None:
+        print(version_text())
+        parser.exit()
+
+
+_DESCRIPTION = (
+    "desim: a discrete-event simulator for fault-tolerant Voronoi coverage control. "
+    "Run a scenario, sweep thousands of runs into a Parquet dataset, replay or shrink a "
+    "run, report on a dataset, and check the help protocol exhaustively."
+)
+_EPILOG = (
+    "Exit status: 0 success; 1 a run errored or violated a property, a replay diverged "
+    "or a dataset is damaged; 2 bad input (one line naming the flag or field and the "
+    "value; nothing written); 3 an exhaustive check stopped before it saw every state; "
+    "130 interrupted. Run 'desim COMMAND --help' for a command's options."
+)
+
+
+_JSON_HELP = "print the summary as one JSON object on stdout, and nothing else there"
+
+
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="desim", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="desim", description=_DESCRIPTION, epilog=_EPILOG)
+    p.add_argument("--version", action=_VersionAction)
     sub = p.add_subparsers(dest="command", required=True)
 
-    r = sub.add_parser("run", help="simulate one scenario and write its tables")
-    r.add_argument("scenario", help="built-in name (see `desim scenarios`) or TOML path")
-    r.add_argument("--out", help="output directory (default out/<scenario name>)")
-    r.add_argument("--seed", type=_nonneg_int, help="override the scenario's seed")
+    def command(name: str, summary: str, description: str) -> argparse.ArgumentParser:
+        c = sub.add_parser(name, help=summary, description=description)
+        # main() reports an unrecognized argument with this subcommand's usage.
+        c.set_defaults(subparser=c)
+        return c
+
+    r = command(
+        "run",
+        "simulate one scenario and write its tables",
+        "Simulate one scenario (and, with help on, the same run without help for "
+        "comparison), print a summary and write a one-run dataset: its Parquet tables, "
+        "run.json and scenario.json, and with --plot / --animate a figure and an "
+        "animation. A directory holding an earlier run of the same scenario is replaced "
+        "whole (tables, figures, report); any other non-empty directory is refused.",
+    )
+    r.add_argument(
+        "scenario", help="a built-in scenario name (see 'desim scenarios') or a TOML file"
+    )
+    r.add_argument("--out", metavar="DIR", help="output directory (default out/NAME)")
+    r.add_argument("--seed", type=_nonneg_int, help="run seed, instead of the scenario's")
     r.add_argument(
         "--set",
         action="append",
         metavar="KEY=VALUE",
-        help="override a field, e.g. --set network.loss=0.1 (repeatable)",
+        help="override a scenario field, e.g. --set network.loss=0.1 (repeatable)",
     )
-    r.add_argument("--plot", action="store_true", help="also write a PNG figure")
-    r.add_argument("--animate", action="store_true", help="also write a GIF of the run")
+    r.add_argument("--plot", action="store_true", help="also write a PNG figure of the run")
+    r.add_argument("--animate", action="store_true", help="also write a GIF animation of the run")
     r.add_argument(
-        "--no-baseline", action="store_true", help="skip the no-help baseline run of the same seed"
+        "--no-baseline",
+        action="store_true",
+        help="skip the comparison run without help (same seed)",
     )
+    r.add_argument("--json", action="store_true", help=_JSON_HELP)
     r.set_defaults(fn=cmd_run)
 
-    s = sub.add_parser("scenarios", help="list the built-in scenarios")
+    s = command(
+        "scenarios",
+        "list the built-in scenarios, or print one resolved",
+        "List the built-in scenarios, one a line: name, fleet size, description. With "
+        "--show, print one scenario as TOML with every field, defaults filled in: a "
+        "starting point for a scenario file of your own.",
+    )
+    s.add_argument(
+        "--show",
+        metavar="NAME",
+        help="print this scenario (a built-in name or a TOML file) resolved, as TOML",
+    )
+    s.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="with --show: override a field first, as desim run does (repeatable)",
+    )
     s.set_defaults(fn=cmd_scenarios)
 
-    w = sub.add_parser("sweep", help="run a Monte Carlo sweep into a Parquet dataset")
-    w.add_argument("spec", help="built-in sweep name or sweep TOML path")
-    w.add_argument("--out", help="dataset directory (default out/<sweep name>)")
+    ws = command(
+        "sweeps",
+        "list the built-in sweeps, or print one resolved",
+        "List the built-in sweep specs, one a line: name, planned runs, base scenario, "
+        "description. With --show, print one spec as TOML with every field, defaults "
+        "filled in.",
+    )
+    ws.add_argument(
+        "--show",
+        metavar="NAME",
+        help="print this sweep spec (a built-in name or a TOML file) resolved, as TOML",
+    )
+    ws.set_defaults(fn=cmd_sweeps)
+
+    w = command(
+        "sweep",
+        "run a Monte Carlo sweep into a Parquet dataset",
+        "Run every planned run of a sweep spec into a dataset directory, in chunks that "
+        "are each written atomically: a killed sweep resumes where it stopped. Exit 1 "
+        "if any run errored or violated a property.",
+    )
+    w.add_argument("spec", help="a built-in sweep name (see 'desim sweeps') or a sweep TOML file")
+    w.add_argument("--out", metavar="DIR", help="dataset directory (default out/NAME)")
     engine = w.add_mutually_exclusive_group()
     engine.add_argument(
         "--workers",
         type=_nonneg_int,
-        help="local worker processes (default: the cores; 0 = in this process)",
+        metavar="N",
+        help="local worker processes (default: one per core; 0: run in this process)",
     )
-    engine.add_argument("--scheduler", metavar="ADDRESS", help="Dask scheduler tcp://host:port")
     engine.add_argument(
-        "--dask-local", type=_pos_int, metavar="N", help="start a loopback Dask cluster of N"
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run on a Dask cluster: its scheduler's address, e.g. tcp://host:8786",
     )
-    w.add_argument("--resume", action="store_true", help="complete an existing dataset")
+    engine.add_argument(
+        "--dask-local",
+        type=_pos_int,
+        metavar="N",
+        help="run on a Dask cluster of N worker processes started on this machine",
+    )
     w.add_argument(
-        "--limit", type=_pos_int, metavar="K", help="run only the next chunks covering K runs"
+        "--resume", action="store_true", help="complete an existing dataset of the same sweep"
+    )
+    w.add_argument(
+        "--limit",
+        type=_pos_int,
+        metavar="K",
+        help="run only the next chunks covering at least K runs, then stop",
     )
     w.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     w.add_argument(
         "--set",
         action="append",
         metavar="KEY=VALUE",
-        help="override a field of every run, after the spec's own `set` (repeatable; a "
-        "resume needs the same overrides)",
+        help="override a field of every run, after the spec's own overrides (repeatable; "
+        "a resume needs the same ones)",
     )
+    w.add_argument("--json", action="store_true", help=_JSON_HELP)
     w.set_defaults(fn=cmd_sweep)
 
-    rp = sub.add_parser("replay", help="re-run one stored run and check its event digest")
-    rp.add_argument("dir", help="a sweep or `desim run` dataset directory")
-    rp.add_argument("run_id", type=_nonneg_int)
-    rp.add_argument("--plot", action="store_true", help="also write a PNG of the replay")
+    rp = command(
+        "replay",
+        "re-run one stored run and check its event digest",
+        "Re-run one run of a dataset from its stored scenario and seed, and compare its "
+        "event digest and costs with the stored ones. Exit 1 if they differ.",
+    )
+    rp.add_argument("dir", help="a dataset directory (a sweep or a 'desim run' output)")
+    rp.add_argument("run_id", type=_nonneg_int, help="the run's id (the run_id column)")
+    rp.add_argument("--plot", action="store_true", help="also write a PNG figure of the replay")
+    rp.add_argument("--json", action="store_true", help=_JSON_HELP)
     rp.set_defaults(fn=cmd_replay)
 
-    sh = sub.add_parser("shrink", help="shrink a violating run and write a regression test")
-    sh.add_argument("dir", help="a sweep or `desim run` dataset directory")
-    sh.add_argument("run_id", type=_nonneg_int)
-    sh.add_argument("--property", help="the violated property to keep (default: the first)")
-    sh.add_argument("--out", default="tests/regressions", help="directory of the test file")
-    sh.add_argument("--max-runs", type=_pos_int, default=400, help="candidate run budget")
+    sh = command(
+        "shrink",
+        "shrink a violating run and write a regression test",
+        "Shrink a run that violates a protocol property to a smaller scenario that "
+        "still violates it (fewer vehicles, faults and features, a shorter run), print "
+        "it as TOML and write it as a pytest regression test.",
+    )
+    sh.add_argument("dir", help="a dataset directory (a sweep or a 'desim run' output)")
+    sh.add_argument("run_id", type=_nonneg_int, help="the violating run's id (the run_id column)")
+    sh.add_argument("--property", help="the violated property to keep (default: the run's first)")
+    sh.add_argument(
+        "--out",
+        metavar="DIR",
+        default="tests/regressions",
+        help="directory of the test file (default tests/regressions)",
+    )
+    sh.add_argument(
+        "--max-runs",
+        type=_pos_int,
+        default=400,
+        metavar="N",
+        help="most candidate scenarios to simulate (default 400)",
+    )
     sh.set_defaults(fn=cmd_shrink)
 
-    rep = sub.add_parser("report", help="write a self-contained HTML report of a dataset")
-    rep.add_argument("dir", help="dataset directory (a sweep or a `desim run` output)")
-    rep.add_argument("--out", help="HTML file to write (default DIR/report.html)")
+    rep = command(
+        "report",
+        "write a self-contained HTML report of a dataset",
+        "Write one self-contained HTML file (figures inlined) summarizing a dataset.",
+    )
+    rep.add_argument("dir", help="a dataset directory (a sweep or a 'desim run' output)")
+    rep.add_argument("--out", metavar="FILE", help="HTML file to write (default DIR/report.html)")
     rep.set_defaults(fn=cmd_report)
 
-    d = sub.add_parser("protocol-diagram", help="print the help FSM drawn from its table")
+    d = command(
+        "protocol-diagram",
+        "print the help protocol's state machines, drawn from their tables",
+        "Print the help protocol's state machines (requester and helper) as a diagram, "
+        "generated from the same transition table the simulator runs.",
+    )
     d.add_argument(
         "--variant",
         choices=VARIANT_NAMES,
         default="paper",
-        help="protocol variant whose table is drawn (default paper)",
+        help="protocol variant to draw (default paper)",
     )
     d.add_argument(
         "--format",
         choices=["mermaid", "dot"],
         default="mermaid",
-        help="diagram language (default mermaid)",
+        help="diagram language: mermaid (renders on GitHub) or dot (Graphviz); default mermaid",
     )
     d.set_defaults(fn=cmd_protocol_diagram)
 
-    c = sub.add_parser(
+    c = command(
         "check",
-        help="exhaustively explore the help FSM's interleavings",
-        description="Explore every interleaving of the help protocol's machines: any "
-        "delivery order, timers firing at any time, both cost outcomes of eq. (5). "
-        "Exit 0 nothing violated, 1 a property violated, 3 stopped by --max-states "
-        "before every state was seen (incomplete), 2 bad input.",
+        "exhaustively explore the help protocol's interleavings",
+        "Explore every interleaving of the help protocol's state machines: any delivery "
+        "order, timers firing at any time, both outcomes of each cost comparison. Exit "
+        "0 nothing violated, 1 a property violated, 3 stopped by --max-states before "
+        "every state was seen (incomplete), 2 bad input.",
     )
     c.add_argument(
         "--variant",
@@ -426,33 +748,38 @@ def _parser() -> argparse.ArgumentParser:
         "--requesters",
         type=_pos_int,
         default=1,
-        help="vehicles that may fail (ids 0..R-1; default 1)",
+        metavar="R",
+        help="vehicles that may fail and ask for help, ids 0..R-1 (default 1)",
     )
-    c.add_argument("--helpers", type=_pos_int, default=2, help="healthy vehicles (default 2)")
+    c.add_argument(
+        "--helpers", type=_pos_int, default=2, metavar="H", help="healthy vehicles (default 2)"
+    )
     c.add_argument(
         "--faults",
         type=_budget,
         default=1,
         metavar="N[,N...]",
-        help="failures each requester may detect (or one per requester; default 1)",
+        help="failures each requester may detect, or one number per requester (default 1)",
     )
     c.add_argument(
         "--recoveries",
         type=_budget,
         default=0,
         metavar="N[,N...]",
-        help="recoveries each requester may detect (default 0)",
+        help="recoveries each requester may detect, or one number per requester (default 0)",
     )
     c.add_argument(
         "--helper-faults",
         type=_nonneg_int,
         default=0,
+        metavar="N",
         help="failures each helper may detect, in any state (default 0)",
     )
     c.add_argument(
         "--helper-recoveries",
         type=_nonneg_int,
         default=0,
+        metavar="N",
         help="recoveries each helper may detect (default 0)",
     )
     c.add_argument(
@@ -460,39 +787,43 @@ def _parser() -> argparse.ArgumentParser:
         type=_budget,
         default=None,
         metavar="N[,N...]",
-        help="help episodes each vehicle may open, re-requests included "
-        "(default 2 with one requester, 1 with more)",
+        help="help episodes each vehicle may open, re-requests included, or one number per "
+        "requester (default 2 with one requester, 1 with more)",
     )
     c.add_argument(
         "--fleet-episodes",
         type=_pos_int,
         default=None,
+        metavar="N",
         help="episodes all vehicles together may open (default: no bound)",
     )
     c.add_argument(
         "--polls",
         type=_nonneg_int,
         default=None,
-        help="Confirms a held robust requester may re-send (default 1 with --loss, else 0)",
+        metavar="N",
+        help="Confirms a held requester of the robust variant may re-send "
+        "(default 1 with --loss, else 0)",
     )
     c.add_argument(
         "--points",
         choices=["driver", "distinct", "shared"],
         default="driver",
-        help="the point each request names: what the simulator passes "
-        "(default), each vehicle its own, or one point for requesters 0 and 1",
+        help="the point each request names: driver, as the simulator does (default); "
+        "distinct, each vehicle its own; shared, one point for requesters 0 and 1",
     )
     c.add_argument("--loss", action="store_true", help="the network may drop any message")
     c.add_argument(
         "--duplication",
         action="store_true",
-        help="the network may duplicate messages (--max-duplicates per run)",
+        help="the network may duplicate messages (at most --max-duplicates in all)",
     )
     c.add_argument(
         "--max-duplicates",
         type=_nonneg_int,
         default=1,
-        help="duplicates per run with --duplication (default 1)",
+        metavar="N",
+        help="duplicates in all with --duplication (default 1)",
     )
     c.add_argument(
         "--no-drift",
@@ -502,25 +833,28 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument(
         "--exit-on-waypoint",
         action="store_true",
-        help="helpers leave MovingToWaypoint near the goal (seed VI.A.2)",
+        help="helpers stop moving to their waypoint once near it (as in the seed paper's "
+        "simulations) instead of when it is reached",
     )
     c.add_argument(
         "--no-symmetry",
         action="store_true",
-        help="store every state, not one per orbit of interchangeable vehicles",
+        help="store every state, not one per set of states that differ only by "
+        "interchangeable vehicles (slower; the same verdict)",
     )
     c.add_argument(
         "--max-states",
         type=_pos_int,
         default=20_000_000,
-        help="stop after this many states: the result is then incomplete",
+        metavar="N",
+        help="stop after N states; the result is then incomplete, exit 3 (default 20000000)",
     )
     c.add_argument(
         "--regression",
         metavar="DIR",
-        help="write each violation's shortest trace as a replaying test in DIR",
+        help="write each violation's shortest trace as a replaying pytest file in DIR",
     )
-    c.add_argument("--json", action="store_true", help="print a machine-readable summary")
+    c.add_argument("--json", action="store_true", help=_JSON_HELP)
     c.set_defaults(fn=cmd_check)
     return p
 
@@ -542,8 +876,24 @@ def _pos_int(text: str) -> int:
     return v
 
 
+def _parse(argv: list[str]) -> argparse.Namespace:
+    parser = _parser()
+    args, extra = parser.parse_known_args(argv)
+    if extra:
+        # argparse hands what a subcommand does not know back to the top-level parser,
+        # whose usage says nothing of the subcommand's options: the subcommand reports
+        # it, unless it came before the subcommand's name (then it is a top-level flag).
+        first = next((i for i, a in enumerate(argv) if not a.startswith("-")), len(argv))
+        owner = args.subparser if argv.index(extra[0]) > first else parser
+        owner.error(f"unrecognized arguments: {' '.join(extra)}")
+    return args
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
+    given = list(sys.argv[1:] if argv is None else argv)
+    args = _parse(given)
+    # What followed the subcommand's name (the command a generated test names).
+    args.command_args = given[given.index(args.command) + 1 :]
     try:
         return int(args.fn(args))
     except BadInput as exc:
