@@ -25,10 +25,10 @@ from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-import desim.quadrature as quad
 from desim.density import GaussianMixture, Uniform
 from desim.geometry import tessellate, voronoi_cell
 from desim.region import UNIT_SQUARE
+from tests.desim import kernels_reference as quad  # the numpy kernel, its rule patchable
 
 GAUSS = GaussianMixture.isotropic([[0.3, 0.35], [0.7, 0.65]], [0.05, 0.1], weights=[1.0, 1.0])
 
@@ -60,15 +60,20 @@ def grid_baseline(P: np.ndarray, density, m: int = 200):
     return mass, centroid, cost
 
 
-def refined(P: np.ndarray):
-    """desim's Gaussian moments with 4x finer sub-intervals and 20 nodes (error estimate)."""
-    saved = quad.GL_P, quad.GL_RHO, quad.GL_X, quad.GL_W
+def refined(P: np.ndarray) -> np.ndarray:
+    """Centroids by desim's Gaussian method with 4x finer sub-intervals and 20 nodes (an
+    error estimate): the numpy reference kernel, whose rule is module state."""
+    cells = [c for c in tessellate(P, UNIT_SQUARE, GAUSS).cells]
+    counts = np.array([len(c) for c in cells])
+    verts, starts = np.concatenate(cells), np.cumsum(counts) - counts
+    saved = quad.GL_RHO, quad.GL_X, quad.GL_W
     try:
-        quad.GL_P, quad.GL_RHO = 20, saved[1] / 4
+        quad.GL_RHO = saved[0] / 4
         quad.GL_X, quad.GL_W = np.polynomial.legendre.leggauss(20)
-        return tessellate(P, UNIT_SQUARE, GAUSS)
+        mass, first, _ = quad.gaussian_cell_moments(GAUSS, verts, starts, np.zeros((len(P), 2)))
     finally:
-        quad.GL_P, quad.GL_RHO, quad.GL_X, quad.GL_W = saved
+        quad.GL_RHO, quad.GL_X, quad.GL_W = saved
+    return first / mass[:, None]
 
 
 def main() -> None:
@@ -99,9 +104,8 @@ def main() -> None:
                 cen_err = np.nanmax(np.linalg.norm(cen[ok] - t.centroid[ok], axis=1))
             cost_err = abs(cost.sum() - t.total_cost) / t.total_cost
             if name == "gauss" and n <= 1000:
-                r = refined(P)
-                quad = np.nanmax(np.linalg.norm(r.centroid - t.centroid, axis=1))
-                quad_s = f"{quad:14.1e}"
+                err = np.nanmax(np.linalg.norm(refined(P) - t.centroid, axis=1))
+                quad_s = f"{err:14.1e}"
             else:
                 quad_s = f"{'exact':>14}" if name == "uniform" else f"{'-':>14}"
             print(

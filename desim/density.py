@@ -31,15 +31,9 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from desim.polygon import moments_batch, next_index, ranges
-from desim.quadrature import (
-    SMALL_CELL,
-    TRI_MAX_SUB,
-    TRI_RHO,
-    TWO_PI,
-    fan_quadrature,
-    whitened_moments,
-)
+from desim.kernels import gauss
+from desim.polygon import moments_batch, next_index
+from desim.quadrature import TRI_MAX_SUB, TRI_RHO, TWO_PI, fan_quadrature, subdivided_rule
 
 __all__ = ["CallableDensity", "Density", "GaussianMixture", "Uniform", "as_density"]
 
@@ -164,6 +158,7 @@ class GaussianMixture:
     covariances: np.ndarray
     _chol: np.ndarray = field(init=False, repr=False)
     _inv: np.ndarray = field(init=False, repr=False)
+    _packed: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         w = np.array(self.weights, dtype=float, ndmin=1)
@@ -201,6 +196,7 @@ class GaussianMixture:
             object.__setattr__(self, name, arr)
         inv.setflags(write=False)
         object.__setattr__(self, "_inv", inv)
+        object.__setattr__(self, "_packed", gauss.pack(w, mu, inv, chol))
 
     @classmethod
     def isotropic(
@@ -262,49 +258,23 @@ class GaussianMixture:
     def cell_moments(
         self, verts: np.ndarray, starts: np.ndarray, about: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Batched moments about ``about (c, 2)`` of polygons stored flat (see module doc)."""
+        """Batched moments about ``about (c, 2)`` of polygons stored flat (see module doc).
+
+        Compiled: :func:`desim.kernels.gauss.mixture_moments`, the method above.
+        """
         _check_batch(verts, starts, about)
-        ncell = len(starts)
-        mass = np.zeros(ncell)
-        first = np.zeros((ncell, 2))
-        second = np.zeros(ncell)
-        if ncell == 0:
-            return mass, first, second
-        counts = np.diff(np.append(starts, len(verts)))
-        for k in range(len(self.weights)):
-            W = (verts - self.means[k]) @ self._inv[k].T
-            # Cells tiny against σ: the fan rule is exact to ~1e-10 there and, unlike the
-            # edge formulas, does not cancel O(1) edge terms down to the cell's mass.
-            cen = np.repeat(np.add.reduceat(W, starts, axis=0) / counts[:, None], counts, axis=0)
-            rad = np.sqrt(np.maximum.reduceat(((W - cen) ** 2).sum(1), starts))
-            rmax = np.sqrt(np.maximum.reduceat((W**2).sum(1), starts))
-            small = 2.0 * rad * (rmax + 2.0) <= SMALL_CELL
-            if small.any():
-                idx = np.flatnonzero(small)
-                sv = verts[ranges(starts[idx], counts[idx])]
-                ss = np.cumsum(counts[idx]) - counts[idx]
-                m, f, s = fan_quadrature(self._component(k), sv, ss, about[idx], 1)
-                mass[idx] += m
-                first[idx] += f
-                second[idx] += s
-            if small.all():
-                continue
-            idx = np.flatnonzero(~small)
-            sel = ranges(starts[idx], counts[idx]) if small.any() else slice(None)
-            bs = np.cumsum(counts[idx]) - counts[idx]
-            m, f, s = whitened_moments(W[sel], bs, next_index(bs, len(W[sel])))
-            L = self._chol[k]
-            b = self.means[k] - about[idx]  # (c', 2)
-            lf = f @ L.T
-            # tr(L S Lᵀ) with S symmetric 2x2 given as (sxx, sxy, syy)
-            g = L.T @ L
-            tr = g[0, 0] * s[:, 0] + 2.0 * g[0, 1] * s[:, 1] + g[1, 1] * s[:, 2]
-            wk = self.weights[k]
-            mass[idx] += wk * m
-            first[idx] += wk * (b * m[:, None] + lf)
-            bb = np.einsum("ij,ij->i", b, b)
-            second[idx] += wk * (bb * m + 2.0 * np.einsum("ij,ij->i", b, lf) + tr)
-        return mass, first, np.maximum(second, 0.0)
+        v = np.ascontiguousarray(verts, dtype=np.float64)
+        st = np.ascontiguousarray(starts, dtype=np.int64)
+        counts = np.diff(np.append(st, len(v)))
+        bary, fw = subdivided_rule(1)
+        a = np.ascontiguousarray(about, dtype=np.float64)
+        return gauss.mixture_moments(v, st, counts, a, self._packed, bary, fw)
+
+    def mass_first(self, verts: np.ndarray) -> tuple[float, float, float]:
+        """``(∫_V φ, ∫_V x φ, ∫_V y φ)`` of one convex CCW cell ``verts (k, 2)`` (float64,
+        C-contiguous, unchecked: the engine's sensing tick)."""
+        bary, fw = subdivided_rule(1)
+        return gauss.mass_first(verts, self._packed, bary, fw)
 
 
 class CallableDensity:

@@ -1,12 +1,10 @@
-"""Quadrature rules behind the Gaussian and callable densities' cell moments.
+"""The triangle rule behind the callable densities' cell moments (and tiny Gaussian cells).
 
-docs/reading.md 3.1; the error bounds are stated in :class:`desim.density.GaussianMixture`
-and :class:`desim.density.CallableDensity`.  For a whitened Gaussian component the
-divergence theorem leaves one smooth 1-D integral per cell edge for the mass, done by
-composite Gauss-Legendre (:func:`edge_mass_integrals`, :func:`gl_sum`,
-:func:`whitened_moments`); small cells and callable densities use a positive triangle rule
-on the cell's fan (:func:`fan_quadrature`).  The constants are shared with
-:mod:`desim.gauss_cell`, the per-cell kernel of the sensing tick.
+docs/reading.md 3.1; the error bound is stated in :class:`desim.density.CallableDensity`.
+A positive conical-product rule on the fan of each convex cell, each fan triangle
+subdivided (:func:`subdivided_rule`, :func:`fan_quadrature`).  The Gaussian mixture's
+edge quadrature is compiled in :mod:`desim.kernels.gauss`, which takes this rule's
+nodes (``subdivided_rule(1)``) for cells tiny against σ.
 """
 
 from __future__ import annotations
@@ -16,146 +14,13 @@ from collections.abc import Callable
 from functools import lru_cache
 
 import numpy as np
-from scipy.special import ndtr, roots_jacobi
+from scipy.special import roots_jacobi
 
 from desim.polygon import next_index
 
-__all__ = [
-    "GL_C0",
-    "GL_P",
-    "GL_RHO",
-    "GL_TIERS",
-    "SMALL_CELL",
-    "TINY",
-    "TRI_MAX_SUB",
-    "TRI_RHO",
-    "TWO_PI",
-    "dphi",
-    "edge_mass_integrals",
-    "fan_quadrature",
-    "gl_sum",
-    "whitened_moments",
-]
+__all__ = ["TRI_MAX_SUB", "TRI_RHO", "TWO_PI", "fan_quadrature", "subdivided_rule"]
 
 TWO_PI = 2.0 * math.pi
-INV_SQRT_2PI = 1.0 / math.sqrt(TWO_PI)
-
-# ------------------------------------------------------------------ gaussian mixture
-
-# Composite Gauss-Legendre for the mass edge integrals: GL_P nodes per sub-interval and
-# sub-intervals of whitened length <= min(1, GL_RHO / (r_max + GL_C0)). See GaussianMixture.
-GL_P = 12
-GL_RHO = 8.0
-GL_C0 = 3.0
-TINY = 1e-300  # masses below this are subnormal-adjacent and imprecise: reported as 0
-SMALL_CELL = 0.15  # fan rule when whitened diam * (r_max + 2) <= this (see GaussianMixture)
-GL_X, GL_W = np.polynomial.legendre.leggauss(GL_P)
-# Cheaper single-interval rules for short edges: (nodes, max ell * (r_max + 3)).
-GL_TIERS = ((4, 0.3), (6, 1.0))  # measured: no loss of accuracy (1e-13)
-GL_RULES = {p: np.polynomial.legendre.leggauss(p) for p, _ in GL_TIERS}
-
-
-def dphi(t1: np.ndarray, t2: np.ndarray) -> np.ndarray:
-    """Φ(t2) - Φ(t1) for t1 <= t2, evaluated on the side of the tail that keeps precision."""
-    # Φ(b) - Φ(a) = Φ(-a) - Φ(-b): flip intervals on the right so both ends are <= -|.|
-    right = t1 >= 0.0
-    lo = np.where(right, -t2, t1)
-    hi = np.where(right, -t1, t2)
-    return ndtr(hi) - ndtr(lo)
-
-
-def edge_mass_integrals(
-    ell: np.ndarray, t1: np.ndarray, d: np.ndarray, rmax: np.ndarray, split: np.ndarray
-) -> np.ndarray:
-    """Per edge, ``∫_{t1}^{t1+ell} k(x) dτ`` with ``x = (d² + τ²)/2`` and
-    ``k = e^{-x}/x`` (negated; split form) or ``(1 - e^{-x})/x`` (unsplit form).
-
-    Composite Gauss-Legendre: an edge with ``ell (rmax + 3) <= rho`` and ``ell <= 1`` for
-    a tier ``(p, rho)`` of GL_TIERS is one sub-interval with p nodes; other edges get
-    GL_P nodes on sub-intervals of length ``<= min(1, GL_RHO / (rmax + GL_C0))``
-    (see GaussianMixture for the error bound).
-    """
-    out = np.zeros(len(ell))
-    load = ell * (rmax + GL_C0)
-    todo = np.ones(len(ell), dtype=bool)
-    for p, rho in GL_TIERS:
-        sel = np.flatnonzero(todo & (load <= rho) & (ell <= 1.0))
-        todo[sel] = False
-        if len(sel):
-            x, w = GL_RULES[p]
-            out[sel] = 0.5 * ell[sel] * gl_sum(t1[sel], ell[sel], d[sel], split[sel], x, w)
-    rest = np.flatnonzero(todo)
-    if len(rest):
-        ell, t1, d, rmax, split = ell[rest], t1[rest], d[rest], rmax[rest], split[rest]
-        nsub = np.ceil(ell * np.maximum((rmax + GL_C0) / GL_RHO, 1.0)).astype(np.int64)
-        edge = np.repeat(np.arange(len(ell)), nsub)
-        h = (ell / nsub)[edge]
-        j = np.arange(len(edge)) - np.repeat(np.cumsum(nsub) - nsub, nsub)
-        vals = gl_sum(t1[edge] + h * j, h, d[edge], split[edge], GL_X, GL_W)
-        out[rest] = np.bincount(edge, weights=0.5 * h * vals, minlength=len(ell))
-    return out
-
-
-def gl_sum(
-    a: np.ndarray, h: np.ndarray, d: np.ndarray, split: np.ndarray, x: np.ndarray, w: np.ndarray
-) -> np.ndarray:
-    """``Σ_k w_k k(τ_k)`` on the intervals ``[a, a + h]`` (nodes ``x`` on [-1, 1])."""
-    tau = (a + 0.5 * h)[:, None] + (0.5 * h)[:, None] * x
-    xx = 0.5 * (tau * tau + (d * d)[:, None])
-    vals = np.empty(len(a))
-    if split.any():
-        xs = xx[split]
-        with np.errstate(under="ignore"):
-            vals[split] = -(np.exp(-xs) / xs) @ w
-    if not split.all():
-        xu = xx[~split]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            ku = np.where(xu < 1e-8, 1.0 - 0.5 * xu, -np.expm1(-xu) / xu)
-        vals[~split] = ku @ w
-    return vals
-
-
-def whitened_moments(
-    W: np.ndarray, starts: np.ndarray, nxt: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Moments of the standard normal over whitened polygons (see GaussianMixture).
-
-    Returns mass (c,), first (c, 2) about the origin, second (c, 3) as (sxx, sxy, syy).
-    """
-    A = W
-    e = W[nxt] - A
-    ell = np.hypot(e[:, 0], e[:, 1])
-    safe = np.where(ell > 0, ell, 1.0)
-    ux, uy = e[:, 0] / safe, e[:, 1] / safe
-    nx, ny = uy, -ux
-    d = A[:, 0] * nx + A[:, 1] * ny
-    t1 = A[:, 0] * ux + A[:, 1] * uy
-    t2 = t1 + ell
-    with np.errstate(under="ignore"):
-        phid = INV_SQRT_2PI * np.exp(-0.5 * d * d)
-        i0 = phid * dphi(t1, t2)
-        i1 = phid * INV_SQRT_2PI * (np.exp(-0.5 * t1 * t1) - np.exp(-0.5 * t2 * t2))
-    # Which form of the mass integrand: distance from the mean (origin) to the polygon.
-    tstar = np.clip(0.0, t1, t2)
-    seg2 = d * d + tstar * tstar
-    inside = np.minimum.reduceat(d, starts) >= 0.0
-    r0 = np.sqrt(np.minimum.reduceat(seg2, starts))
-    counts = np.diff(np.append(starts, len(W)))
-    split = np.repeat(~inside & (r0 >= 1.0), counts)
-    rmax = np.sqrt(np.maximum(A[:, 0] ** 2 + A[:, 1] ** 2, W[nxt, 0] ** 2 + W[nxt, 1] ** 2))
-    edge_mass = d * edge_mass_integrals(ell, t1, d, rmax, split) / (2.0 * TWO_PI)
-    mass = np.add.reduceat(edge_mass, starts)
-    mass[~(mass >= TINY)] = 0.0
-    first = -np.add.reduceat(np.stack([nx * i0, ny * i0], axis=1), starts, axis=0)
-    first[mass == 0.0] = 0.0
-    # ∫_e w φ₂ ds = d n I0 + u I1 ; S = M I - Σ (∫_e w φ₂) n_eᵀ (symmetrized)
-    wx = d * nx * i0 + ux * i1
-    wy = d * ny * i0 + uy * i1
-    flux = np.add.reduceat(np.stack([wx * nx, 0.5 * (wx * ny + wy * nx), wy * ny], 1), starts, 0)
-    second = np.stack([mass - flux[:, 0], -flux[:, 1], mass - flux[:, 2]], axis=1)
-    second[mass == 0.0] = 0.0
-    return mass, first, second
-
 
 # ------------------------------------------------------------------ callable density
 

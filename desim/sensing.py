@@ -7,9 +7,10 @@ overhead is most of that cost: measured at 3 vehicles, ``geometry.voronoi_cell``
 ``density.moments`` take 44 µs a tick, of which the clipping and the shoelace sums
 proper take about 6.  The engine therefore calls these kernels on lists.  They are the
 very algorithms of the validated public functions (``polygon.clip_cell_py`` with the
-same candidate order, the same shoelace moments, :mod:`desim.gauss_cell` for a Gaussian
-mixture), minus the checks the world makes once (a valid region, positions clamped into
-it); ``tests/desim/test_sensing.py`` holds them equal.
+same candidate order, the same shoelace moments, the compiled kernel of
+:meth:`desim.density.GaussianMixture.mass_first` for a Gaussian mixture), minus the
+checks the world makes once (a valid region, positions clamped into it);
+``tests/desim/test_sensing.py`` holds them equal.
 
 Pure: no SimPy, no state besides the precomputed region and obstacles.
 """
@@ -22,7 +23,6 @@ import numpy as np
 
 from desim import polygon as pg
 from desim.density import GaussianMixture, Uniform
-from desim.gauss_cell import GaussCells
 from desim.region import as_region
 
 __all__ = ["SMALL_FLEET", "SmallSensing"]
@@ -51,7 +51,7 @@ class SmallSensing:
         self._tol2 = reg.tol * reg.tol
         self._density = density
         self._uniform = type(density) is Uniform
-        self._gauss = GaussCells(density) if type(density) is GaussianMixture else None
+        self._gauss = density if type(density) is GaussianMixture else None
         self._rv = 2.0 * float(body_radius)
         self._zone_v = (self._rv + d) ** 2
         self._static = [
@@ -85,11 +85,12 @@ class SmallSensing:
                 return px, py
             cx, cy = px + fx / a, py + fy / a
         else:
-            mf = self._gauss.mass_first(poly) if self._gauss is not None else None
-            if mf is None:
-                mass, first, _ = self._density.moments(np.array([(x, y) for x, y, _ in poly]))
-                mf = (mass, float(first[0]), float(first[1]))
-            mass, fx, fy = mf
+            cell = np.array([(x, y) for x, y, _ in poly])
+            if self._gauss is not None:
+                mass, fx, fy = self._gauss.mass_first(cell)
+            else:
+                mass, first, _ = self._density.moments(cell)
+                fx, fy = float(first[0]), float(first[1])
             if not mass > 0.0:
                 return px, py
             cx, cy = fx / mass, fy / mass
