@@ -4,7 +4,7 @@ Seed Sections II-III, docs/reading.md 3.1, 3.3. Q is a convex polygon (default t
 ``P (n, 2)`` the positions, ``I`` the active index set. All functions are pure numpy/scipy.
 
 * ``V_i(P, I)`` (eq. 1) is Q clipped by one bisector half-plane per competing generator.
-  Up to ``_SMALL_N`` active points each cell is clipped in plain Python (nearest
+  Up to ``_SMALL_N`` active points each cell is clipped directly (compiled, nearest
   generators first, stopping once ``||p_j - p_i|| > 2 max_{q in V} ||q - p_i||``); above,
   one ``scipy.spatial.Delaunay`` of the points plus four far sentinels gives every cell as
   the circumcentres of its fan of triangles, and only cells poking out of Q are clipped
@@ -33,6 +33,7 @@ from scipy.spatial import cKDTree
 
 from desim import polygon as pg
 from desim.density import Density, Uniform, as_density
+from desim.kernels import poly as kpoly
 from desim.region import UNIT_SQUARE, Region, check_index, prepare
 
 __all__ = [
@@ -52,7 +53,7 @@ __all__ = [
     "voronoi_cells",
 ]
 
-_SMALL_N = 20  # plain-Python clipping up to this many active points (measured crossover)
+_SMALL_N = 20  # direct clipping up to this many active points (measured crossover)
 _EMPTY = np.zeros((0, 2))
 _EMPTY.setflags(write=False)
 
@@ -65,15 +66,6 @@ Poly = list[tuple[float, float, int]]
 def clip_cell(px: float, py: float, cand: list[tuple[float, int]], P: list, reg: Region) -> Poly:
     """Cell of the generator at (px, py) against ``cand`` = sorted (d², j) pairs."""
     return pg.clip_cell_py(px, py, cand, P, reg.poly, reg.tol)
-
-
-def _cells_small(P: list, reg: Region, act: list[int]) -> list[Poly]:
-    out = []
-    for i in act:
-        px, py = P[i]
-        cand = sorted([((P[j][0] - px) ** 2 + (P[j][1] - py) ** 2, j) for j in act if j != i])
-        out.append(clip_cell(px, py, cand, P, reg))
-    return out
 
 
 def _cells_knn(pts: np.ndarray, reg: Region, act: np.ndarray) -> list[Poly]:
@@ -135,7 +127,9 @@ def _cells_delaunay(pts: np.ndarray, reg: Region, act: np.ndarray) -> FlatCells:
 
 def flat_cells(pts: np.ndarray, reg: Region, act: np.ndarray) -> FlatCells:
     if len(act) <= _SMALL_N:
-        return FlatCells.from_polys(act, _cells_small(pts.tolist(), reg, act.tolist()))
+        # compiled clipping (desim.kernels.poly), the cells of clip_cell vertex for vertex
+        verts, labels, starts, counts = kpoly.cells_flat(pts, act, reg.verts, reg.labels, reg.tol)
+        return FlatCells(act, verts, labels, starts, counts)
     try:
         return _cells_delaunay(pts, reg, act)
     except pg.Degenerate:
@@ -170,14 +164,7 @@ def voronoi_cells(
     list of n arrays (k_i, 2), counter-clockwise.
     """
     pts, reg, act = prepare(points, region, active)
-    n = len(pts)
-    if len(act) <= _SMALL_N:
-        polys = _cells_small(pts.tolist(), reg, act.tolist())
-        out = [_EMPTY.copy() for _ in range(n)]
-        for i, poly in zip(act.tolist(), polys, strict=True):
-            out[i] = np.array([(x, y) for x, y, _ in poly]).reshape(-1, 2)
-        return out
-    return _split(flat_cells(pts, reg, act), n)
+    return _split(flat_cells(pts, reg, act), len(pts))
 
 
 def voronoi_cell(
@@ -304,19 +291,17 @@ def tessellate(
     mass = np.zeros(n)
     centroid = np.full((n, 2), np.nan)
     cost = np.zeros(n)
+    flat = flat_cells(pts, reg, act)
     if len(act) <= _SMALL_N and type(dens) is Uniform:
-        P = pts.tolist()
-        polys = _cells_small(P, reg, act.tolist())
-        cells = [_EMPTY] * n
+        # a few cells: one compiled shoelace call each beats the batched numpy form
         v = float(dens.value)
-        for i, poly in zip(act.tolist(), polys, strict=True):
-            a, fx, fy, s2 = pg.moments_py(poly, P[i][0], P[i][1])
-            cells[i] = np.array([(x, y) for x, y, _ in poly]).reshape(-1, 2)
-            cells[i].setflags(write=False)
+        ends = (flat.starts + flat.counts).tolist()
+        P = pts.tolist()
+        for i, st, e in zip(act.tolist(), flat.starts.tolist(), ends, strict=True):
+            a, fx, fy, s2 = kpoly.uniform_moments(flat.verts[st:e], P[i][0], P[i][1])
             mass[i], cost[i] = v * a, v * s2
             centroid[i] = (P[i][0] + fx / a, P[i][1] + fy / a)
-        return _freeze(tuple(cells), mass, centroid, cost)
-    flat = flat_cells(pts, reg, act)
+        return _freeze(tuple(_split(flat, n, readonly=True)), mass, centroid, cost)
     if len(act):
         gen = pts[act]
         m, f, s = batch_moments(dens, flat, gen)

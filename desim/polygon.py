@@ -131,29 +131,6 @@ def area_py(poly: list[tuple[float, float, int]]) -> float:
     return 0.5 * acc
 
 
-def moments_py(poly: list[tuple[float, float, int]], px: float, py: float) -> tuple[float, ...]:
-    """Exact uniform moments of a tuple polygon about ``(px, py)``.
-
-    Returns ``(area, ∫(x-px), ∫(y-py), ∫||q-p||²)``: the shoelace formulas for a polygon,
-    computed in coordinates relative to ``p`` so that the cost term of eq. (2) does not
-    suffer from cancellation.
-    """
-    a = fx = fy = s2 = 0.0
-    x0, y0, _ = poly[-1]
-    x0 -= px
-    y0 -= py
-    for x1, y1, _ in poly:
-        x1 -= px
-        y1 -= py
-        c = x0 * y1 - x1 * y0
-        a += c
-        fx += (x0 + x1) * c
-        fy += (y0 + y1) * c
-        s2 += c * (x0 * x0 + x0 * x1 + x1 * x1 + y0 * y0 + y0 * y1 + y1 * y1)
-        x0, y0 = x1, y1
-    return 0.5 * a, fx / 6.0, fy / 6.0, s2 / 12.0
-
-
 def polygon_area(poly: object) -> float:
     """Area of a counter-clockwise polygon ``(k, 2)`` (shoelace formula); 0 if empty."""
     arr = _as_poly(poly)

@@ -42,6 +42,7 @@ class Region:
         "centre",
         "diam",
         "edges",
+        "labels",
         "len_tol",
         "lim",
         "normals",
@@ -66,6 +67,8 @@ class Region:
         self.len_tol = 1e-9 * self.diam
         self.area = pg.polygon_area(verts)
         self.poly = [(x, y, -(e + 1)) for e, (x, y) in enumerate(verts.tolist())]
+        self.labels = -np.arange(1, len(verts) + 1, dtype=np.int64)  # edge e is -(e + 1)
+        self.labels.setflags(write=False)
         self.edges = list(
             zip(nrm[:, 0].tolist(), nrm[:, 1].tolist(), self.offsets.tolist(), strict=True)
         )

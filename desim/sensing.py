@@ -6,8 +6,8 @@ discs its navigation function avoids.  With a handful of vehicles numpy's per-ca
 overhead is most of that cost: measured at 3 vehicles, ``geometry.voronoi_cell`` plus
 ``density.moments`` take 44 µs a tick, of which the clipping and the shoelace sums
 proper take about 6.  The engine therefore calls these kernels on lists.  They are the
-very algorithms of the validated public functions (``polygon.clip_cell_py`` with the
-same candidate order, the same shoelace moments, the compiled kernel of
+very algorithms of the validated public functions (the compiled cell and shoelace
+moments of :mod:`desim.kernels.poly`, with the same candidate order, and the kernel of
 :meth:`desim.density.GaussianMixture.mass_first` for a Gaussian mixture), minus the
 checks the world makes once (a valid region, positions clamped into it);
 ``tests/desim/test_sensing.py`` holds them equal.
@@ -21,8 +21,8 @@ import math
 
 import numpy as np
 
-from desim import polygon as pg
 from desim.density import GaussianMixture, Uniform
+from desim.kernels.poly import own_cell, uniform_moments
 from desim.region import as_region
 
 __all__ = ["SMALL_FLEET", "SmallSensing"]
@@ -46,7 +46,7 @@ class SmallSensing:
 
     def __init__(self, region, density, body_radius, obst_c, obst_r, d) -> None:
         reg = as_region(region)
-        self._poly = reg.poly
+        self._verts, self._labels = reg.verts, reg.labels
         self._tol = reg.tol
         self._tol2 = reg.tol * reg.tol
         self._density = density
@@ -68,28 +68,22 @@ class SmallSensing:
         validated path's "coincide" error).
         """
         px, py = P[i]
-        cand = []
-        for j, (qx, qy) in enumerate(P):
-            if known[j] and j != i:
-                d2 = (qx - px) ** 2 + (qy - py) ** 2
-                if d2 <= self._tol2:
-                    raise ValueError(f"points[{i}] and points[{j}] coincide: {[px, py]}")
-                cand.append((d2, j))
-        cand.sort()
-        poly = pg.clip_cell_py(px, py, cand, P, self._poly, self._tol)
-        if len(poly) < 3:
+        verts, _, clash = own_cell(np.array(P, dtype=float), np.array(known, dtype=bool), i,
+                                   self._verts, self._labels, self._tol, self._tol2)  # fmt: skip
+        if clash >= 0:
+            raise ValueError(f"points[{i}] and points[{clash}] coincide: {[px, py]}")
+        if len(verts) < 3:
             return px, py
         if self._uniform:
-            a, fx, fy, _ = pg.moments_py(poly, px, py)
+            a, fx, fy, _ = uniform_moments(verts, px, py)
             if not a > 0.0:
                 return px, py
             cx, cy = px + fx / a, py + fy / a
         else:
-            cell = np.array([(x, y) for x, y, _ in poly])
             if self._gauss is not None:
-                mass, fx, fy = self._gauss.mass_first(cell)
+                mass, fx, fy = self._gauss.mass_first(verts)
             else:
-                mass, first, _ = self._density.moments(cell)
+                mass, first, _ = self._density.moments(verts)
                 fx, fy = float(first[0]), float(first[1])
             if not mass > 0.0:
                 return px, py

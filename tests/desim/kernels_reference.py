@@ -3,7 +3,8 @@
 Moved here verbatim (names aside) from ``desim/gauss_cell.py`` (the per-cell Gaussian
 mass and first moment on floats, with numpy for long edges) and ``desim/quadrature.py``
 (the vectorised whitened moments of :class:`desim.density.GaussianMixture`), and the
-plain-Python polygon kernels of ``desim/polygon.py``.  ``tests/desim/test_kernels.py``
+plain-Python polygon kernels of ``desim/polygon.py`` (``moments_py``; ``clip_cell_py``
+is still there, for the eq. (5) terms).  ``tests/desim/test_kernels.py``
 holds each compiled kernel to them at 1e-12; nothing in ``desim`` imports this file.
 """
 
@@ -16,7 +17,7 @@ from scipy.special import ndtr
 
 from desim.density import GaussianMixture
 from desim.kernels.gauss import GL_C0, GL_P, GL_RHO, GL_TIERS, SMALL_CELL, TINY
-from desim.polygon import next_index, ranges
+from desim.polygon import clip_cell_py, next_index, ranges  # noqa: F401 (re-exported)
 from desim.quadrature import fan_quadrature
 
 TWO_PI = 2.0 * math.pi
@@ -394,3 +395,31 @@ def gaussian_cancellation_scales(
         s1 += w * (b * c0 + lnorm * c1)
         s2 += w * (b + lnorm) ** 2 * (c0 + c1)
     return s0, s1, s2
+
+
+# ------------------------------------------------------------ polygons (floats)
+
+# clip_cell_py (imported above) is still desim.polygon's: the eq. (5) terms clip with it.
+
+
+def moments_py(poly: list[tuple[float, float, int]], px: float, py: float) -> tuple[float, ...]:
+    """Exact uniform moments of a tuple polygon about ``(px, py)``.
+
+    Returns ``(area, ∫(x-px), ∫(y-py), ∫||q-p||²)``: the shoelace formulas for a polygon,
+    computed in coordinates relative to ``p`` so that the cost term of eq. (2) does not
+    suffer from cancellation.
+    """
+    a = fx = fy = s2 = 0.0
+    x0, y0, _ = poly[-1]
+    x0 -= px
+    y0 -= py
+    for x1, y1, _ in poly:
+        x1 -= px
+        y1 -= py
+        c = x0 * y1 - x1 * y0
+        a += c
+        fx += (x0 + x1) * c
+        fy += (y0 + y1) * c
+        s2 += c * (x0 * x0 + x0 * x1 + x1 * x1 + y0 * y0 + y0 * y1 + y1 * y1)
+        x0, y0 = x1, y1
+    return 0.5 * a, fx / 6.0, fy / 6.0, s2 / 12.0

@@ -252,3 +252,78 @@ def test_a_read_only_install_caches_in_numba_cache_dir(tmp_path) -> None:
     assert any((tmp_path / "numba").rglob("*.nbi"))
     again = _probe(env, tmp_path)
     assert again[0] == first[0] and int(again[2]) >= 1  # loaded from the cache
+
+
+# ------------------------------------------------------------------ polygon kernels
+
+PENTAGON = np.array([[0.0, 0.0], [1.0, 0.0], [1.3, 0.6], [0.5, 1.1], [-0.2, 0.6]])
+
+
+def _fleets(rng: np.random.Generator, region: np.ndarray):
+    """Random fleets in the region, and degenerate ones: vehicles on an edge and on a
+    vertex of Q, on a grid (cocircular quadruples), nearly collinear, nearly coincident."""
+    k = len(region)
+    for _ in range(1500):
+        n = int(rng.integers(1, 21))
+        yield rng.dirichlet(np.ones(k), size=n) @ region
+    for _ in range(300):
+        n = int(rng.integers(2, 12))
+        P = rng.dirichlet(np.ones(k), size=n) @ region
+        e = int(rng.integers(k))
+        t = rng.random()
+        P[0] = (1 - t) * region[e] + t * region[(e + 1) % k]  # on an edge of Q
+        P[1] = region[int(rng.integers(k))]  # on a vertex
+        yield P
+    g = np.linspace(0.1, 0.9, 4)
+    yield np.stack(np.meshgrid(g, g), -1).reshape(-1, 2) * [1.0, 0.5] + [0.1, 0.1]
+    for _ in range(100):
+        x = np.sort(rng.random(6)) * 0.8 + 0.1
+        yield np.column_stack([x, 0.4 + 1e-9 * rng.standard_normal(6)])  # nearly collinear
+        P = rng.dirichlet(np.ones(k), size=4) @ region
+        P[1] = P[0] + 1e-7 * rng.standard_normal(2)  # nearly coincident, above tol
+        yield P
+
+
+@pytest.mark.parametrize("region", [SQUARE * [3.0, 1.0], PENTAGON], ids=["rect", "pentagon"])
+def test_cells_and_moments_equal_the_python_kernels_exactly(region: np.ndarray) -> None:
+    from desim import polygon as pg
+    from desim.kernels import poly
+    from desim.region import as_region
+
+    reg = as_region(region)
+    rng = np.random.default_rng(5)
+    checked = 0
+    for P in _fleets(rng, reg.verts):
+        n = len(P)
+        known = rng.random(n) < 0.8
+        i = int(rng.integers(n))
+        known[i] = True
+        px, py = P[i].tolist()
+        cand = sorted(((qx - px) ** 2 + (qy - py) ** 2, j)
+                      for j, (qx, qy) in enumerate(P.tolist()) if known[j] and j != i)  # fmt: skip
+        want = pg.clip_cell_py(px, py, cand, P.tolist(), reg.poly, reg.tol)
+        verts, labels, clash = poly.own_cell(P, known, i, reg.verts, reg.labels, reg.tol, 0.0)
+        assert clash == -1
+        assert verts.tolist() == [[x, y] for x, y, _ in want]  # bit for bit
+        assert labels.tolist() == [lab for _, _, lab in want]
+        if len(want) >= 3:
+            assert poly.uniform_moments(verts, px, py) == ref.moments_py(want, px, py)
+        act = np.flatnonzero(known)
+        v, _, starts, counts = poly.cells_flat(P, act, reg.verts, reg.labels, reg.tol)
+        a = int(np.flatnonzero(act == i)[0])
+        assert v[starts[a] : starts[a] + counts[a]].tolist() == verts.tolist()
+        checked += 1
+    assert checked > 2000
+
+
+def test_own_cell_names_the_first_coincident_peer() -> None:
+    from desim.kernels import poly
+    from desim.region import as_region
+
+    reg = as_region(SQUARE)
+    P = np.array([[0.5, 0.5], [0.2, 0.2], [0.5, 0.5], [0.5, 0.5]])
+    known = np.array([True, True, False, True])
+    _, _, clash = poly.own_cell(P, known, 0, reg.verts, reg.labels, reg.tol, reg.tol**2)
+    assert clash == 3  # 2 is not known
+    verts, _, _ = poly.own_cell(P[:2], known[:2], 0, reg.verts, reg.labels, reg.tol, reg.tol**2)
+    assert poly.uniform_moments(verts, 0.5, 0.5)[0] == pytest.approx(1.0 - 0.5 * 0.7**2)

@@ -15,6 +15,7 @@ from scipy.spatial import ConvexHull
 from shapely.geometry import Polygon
 
 from desim import polygon as pg
+from desim.kernels.poly import uniform_moments
 
 SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
 TOL = 1e-12
@@ -198,12 +199,12 @@ def test_convex_intersection_names_the_bad_operand():
 
 def test_moments_of_the_unit_square_hand_computed():
     # about the origin: |V| = 1, ∫x = ∫y = 1/2, ∫(x² + y²) = 1/3 + 1/3
-    a, fx, fy, s2 = pg.moments_py(tuples(SQUARE), 0.0, 0.0)
+    a, fx, fy, s2 = uniform_moments(np.ascontiguousarray(SQUARE, dtype=float), 0.0, 0.0)
     assert (a, fx, fy) == pytest.approx((1.0, 0.5, 0.5), rel=1e-15)
     assert s2 == pytest.approx(2.0 / 3.0, rel=1e-15)
     # about the centroid: no first moment, polar moment 2 * (1/12) = 1/6 (the cost
     # of one generator at the centre of Q, eq. (2))
-    a, fx, fy, s2 = pg.moments_py(tuples(SQUARE), 0.5, 0.5)
+    a, fx, fy, s2 = uniform_moments(np.ascontiguousarray(SQUARE, dtype=float), 0.5, 0.5)
     assert a == 1.0 and abs(fx) < 1e-16 and abs(fy) < 1e-16
     assert s2 == pytest.approx(1.0 / 6.0, rel=1e-15)
 
@@ -214,11 +215,11 @@ def test_moments_obey_the_parallel_axis_theorem():
     rng = np.random.default_rng(3)
     for _ in range(30):
         poly = convex(rng)
-        area, fx, fy, _ = pg.moments_py(tuples(poly), 0.0, 0.0)
+        area, fx, fy, _ = uniform_moments(np.ascontiguousarray(poly, dtype=float), 0.0, 0.0)
         cx, cy = fx / area, fy / area
-        _, _, _, s_c = pg.moments_py(tuples(poly), cx, cy)
+        _, _, _, s_c = uniform_moments(np.ascontiguousarray(poly, dtype=float), cx, cy)
         px, py = rng.normal(size=2)
-        a_p, fx_p, fy_p, s_p = pg.moments_py(tuples(poly), px, py)
+        a_p, fx_p, fy_p, s_p = uniform_moments(np.ascontiguousarray(poly, dtype=float), px, py)
         assert a_p == pytest.approx(area, rel=1e-12)
         assert (fx_p, fy_p) == pytest.approx((area * (cx - px), area * (cy - py)), rel=1e-10)
         assert s_p == pytest.approx(s_c + area * ((cx - px) ** 2 + (cy - py) ** 2), rel=1e-10)
@@ -237,7 +238,7 @@ def test_batched_moments_and_areas_equal_the_plain_python_ones():
     area, first, second = pg.moments_batch(verts, starts, about)
     areas = pg.areas_batch(verts, starts)
     for k, poly in enumerate(polys):
-        a, fx, fy, s2 = pg.moments_py(tuples(poly), *about[k])
+        a, fx, fy, s2 = uniform_moments(np.ascontiguousarray(poly, dtype=float), *about[k])
         assert area[k] == pytest.approx(a, rel=1e-12)
         assert first[k] == pytest.approx((fx, fy), rel=1e-12, abs=1e-15)
         assert second[k] == pytest.approx(s2, rel=1e-12)
