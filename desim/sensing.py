@@ -6,10 +6,11 @@ discs its navigation function avoids.  With a handful of vehicles numpy's per-ca
 overhead is most of that cost: measured at 3 vehicles, ``geometry.voronoi_cell`` plus
 ``density.moments`` take 44 µs a tick, of which the clipping and the shoelace sums
 proper take about 6.  The engine therefore calls these kernels on lists.  They are the
-very algorithms of the validated public functions (``polygon.clip_cell_py`` with the
-same candidate order, the same shoelace moments, :mod:`desim.gauss_cell` for a Gaussian
-mixture), minus the checks the world makes once (a valid region, positions clamped into
-it); ``tests/desim/test_sensing.py`` holds them equal.
+very algorithms of the validated public functions (the compiled cell and shoelace
+moments of :mod:`desim.kernels.poly`, with the same candidate order, and the kernel of
+:meth:`desim.density.GaussianMixture.mass_first` for a Gaussian mixture), minus the
+checks the world makes once (a valid region, positions clamped into it);
+``tests/desim/test_sensing.py`` holds them equal.
 
 Pure: no SimPy, no state besides the precomputed region and obstacles.
 """
@@ -20,9 +21,8 @@ import math
 
 import numpy as np
 
-from desim import polygon as pg
 from desim.density import GaussianMixture, Uniform
-from desim.gauss_cell import GaussCells
+from desim.kernels.poly import own_cell, uniform_moments
 from desim.region import as_region, separate_coincident
 
 __all__ = ["SMALL_FLEET", "SmallSensing"]
@@ -47,12 +47,12 @@ class SmallSensing:
     def __init__(self, region, density, body_radius, obst_c, obst_r, d) -> None:
         reg = as_region(region)
         self._region = reg.verts
-        self._poly = reg.poly
+        self._verts, self._labels = reg.verts, reg.labels
         self._tol = reg.tol
         self._tol2 = reg.tol * reg.tol
         self._density = density
         self._uniform = type(density) is Uniform
-        self._gauss = GaussCells(density) if type(density) is GaussianMixture else None
+        self._gauss = density if type(density) is GaussianMixture else None
         self._rv = 2.0 * float(body_radius)
         self._zone_v = (self._rv + d) ** 2
         self._static = [
@@ -75,28 +75,23 @@ class SmallSensing:
         (:func:`desim.region.separate_coincident`).
         """
         px, py = P[i]
-        cand = []
-        for j, (qx, qy) in enumerate(P):
-            if known[j] and j != i:
-                d2 = (qx - px) ** 2 + (qy - py) ** 2
-                if d2 <= self._tol2:
-                    return self._centroid_apart(P, i, known)
-                cand.append((d2, j))
-        cand.sort()
-        poly = pg.clip_cell_py(px, py, cand, P, self._poly, self._tol)
-        if len(poly) < 3:
+        verts, _, clash = own_cell(np.array(P, dtype=float), np.array(known, dtype=bool), i,
+                                   self._verts, self._labels, self._tol, self._tol2)  # fmt: skip
+        if clash >= 0:
+            return self._centroid_apart(P, i, known)
+        if len(verts) < 3:
             return px, py
         if self._uniform:
-            a, fx, fy, _ = pg.moments_py(poly, px, py)
+            a, fx, fy, _ = uniform_moments(verts, px, py)
             if not a > 0.0:
                 return px, py
             cx, cy = px + fx / a, py + fy / a
         else:
-            mf = self._gauss.mass_first(poly) if self._gauss is not None else None
-            if mf is None:
-                mass, first, _ = self._density.moments(np.array([(x, y) for x, y, _ in poly]))
-                mf = (mass, float(first[0]), float(first[1]))
-            mass, fx, fy = mf
+            if self._gauss is not None:
+                mass, fx, fy = self._gauss.mass_first(verts)
+            else:
+                mass, first, _ = self._density.moments(verts)
+                fx, fy = float(first[0]), float(first[1])
             if not mass > 0.0:
                 return px, py
             cx, cy = fx / mass, fy / mass
