@@ -271,25 +271,39 @@ def _running(pid: int) -> bool:
         return False
 
 
+def _descendants(pid: int) -> list[int]:
+    out, todo = [], [pid]
+    while todo:
+        kids = _children(todo.pop())
+        out += kids
+        todo += kids
+    return out
+
+
 @pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs /proc to find the workers")
-def test_workers_exit_when_the_driver_is_killed(tmp_path: Path) -> None:
-    spec = {**SPEC, "replications": 200, "chunk_size": 50, "set": [TINY[0], "timing.duration=20"]}
+@pytest.mark.parametrize(
+    "engine",
+    ["workers=2", pytest.param("dask_local=2", marks=pytest.mark.slow)],
+    ids=["processes", "dask-local"],
+)
+def test_workers_exit_when_the_driver_is_killed(engine: str, tmp_path: Path) -> None:
+    spec = {**SPEC, "replications": 2000, "chunk_size": 50, "set": [TINY[0], "timing.duration=20"]}
     path = tmp_path / "spec.json"
     path.write_text(json.dumps(spec))
     code = (
         "import json, sys; from scenarios.runner import run_sweep; "
-        f"run_sweep(json.load(open({str(path)!r})), {str(tmp_path / 'ds')!r}, workers=2, "
+        f"run_sweep(json.load(open({str(path)!r})), {str(tmp_path / 'ds')!r}, {engine}, "
         "progress=False)"
     )
     driver = subprocess.Popen([sys.executable, "-c", code])
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 120
         workers: list[int] = []
-        while time.monotonic() < deadline and len(workers) < 2:
-            workers = [c for c in _children(driver.pid)]
+        # The workers exist once a chunk has been written (both busy by then).
+        while time.monotonic() < deadline and not list((tmp_path / "ds" / "manifest").glob("*")):
             time.sleep(0.2)
-        assert len(workers) >= 2, "the pool never started"
-        time.sleep(1.0)  # the workers are busy with a chunk
+        workers = _descendants(driver.pid)
+        assert len(workers) >= 2 and driver.poll() is None, "the workers never started"
         driver.kill()
         driver.wait(10)
         deadline = time.monotonic() + 10
@@ -361,3 +375,27 @@ def test_duckdb_and_polars_read_every_table_and_the_nested_parameters(tmp_path: 
         )
     )
     assert decoded["faults"].list.len().to_list() == [1, 0]
+
+
+@pytest.mark.parametrize(
+    "left",
+    [
+        [".desim.lock"],
+        [".desim.lock", ".tmp-plan.parquet.4242"],
+        [".desim.lock", "plan.parquet"],
+        [".desim.lock", "plan.parquet!"],
+    ],
+    ids=["lock", "temporary", "plan", "garbage-plan"],
+)
+def test_a_sweep_killed_before_its_first_write_resumes(
+    left: list[str], tmp_path: Path, pristine: Path
+) -> None:
+    # What a SIGKILL between taking the lock and writing sweep.json leaves behind.
+    out = tmp_path / "ds"
+    out.mkdir()
+    for name in left:  # "!": a file cut short
+        src = pristine / name if (pristine / name).is_file() else None
+        (out / name.rstrip("!")).write_bytes(src.read_bytes() if src else b"partial")
+    report = run_sweep(SPEC, out, workers=0, progress=False, resume=True)
+    assert report.complete == 6 and not list(out.glob(".tmp-*"))
+    pd.testing.assert_frame_equal(_runs(out), _runs(pristine))
