@@ -156,3 +156,16 @@ def test_plot_writes_a_figure(dataset: Path, tmp_path: Path) -> None:
     assert main(["replay", str(target), "0", "--plot"]) == 0
     png = target / "replay-run-0.png"
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.mark.parametrize("column", ["final_cost", "initial_cost"])
+def test_costs_one_percent_off_with_the_events_intact_diverge(copy: Path, column: str) -> None:
+    # What a worker running a modified engine produced: the same events, other costs.
+    runs_path = _shard(copy, "runs", 1)
+    runs = pd.read_parquet(runs_path)
+    stored = float(runs.loc[runs["run_id"] == 1, column].iloc[0])
+    runs.loc[runs["run_id"] == 1, column] = stored * 1.01
+    runs.to_parquet(runs_path, index=False)
+    report = replay(reseal(copy), 1)
+    assert not report.ok and column in report.divergence, report.divergence
+    assert replay(copy, 0).ok  # the other runs of the shard still reproduce
