@@ -14,6 +14,7 @@ from scipy.special import betainc
 from scipy.stats import binom
 
 from desim.detector import (
+    MAX_WINDOW,
     DetectorConfig,
     DetectorSample,
     SignTestDetector,
@@ -94,8 +95,10 @@ def test_count_decreases_rejects_bad_input():
 
 
 def test_config_validation():
-    for bad in ({"window": 0}, {"alpha": 1.0}, {"alpha": 0.0}, {"deadband": -1}, {"period": 0}):
-        with pytest.raises(ValueError):
+    for bad, field in (({"window": 0}, "window"), ({"alpha": 1.0}, "alpha"),
+                       ({"alpha": 0.0}, "alpha"), ({"deadband": -1}, "deadband"),
+                       ({"period": 0}, "period")):  # fmt: skip
+        with pytest.raises(ValueError, match=field):
             DetectorConfig(**bad)
     with pytest.raises(ValueError, match="extra"):
         DetectorConfig(windw=3)
@@ -186,10 +189,13 @@ def test_update_rejects_bad_samples():
     det.update(1.0, 1.0)
     with pytest.raises(ValueError, match="non-decreasing"):
         det.update(0.5, 1.0)
-    with pytest.raises(ValueError, match="distance"):
-        det.update(2.0, float("nan"))
-    with pytest.raises(ValueError, match="distance"):
-        det.update(2.0, -1.0)
+    det.update(1.0, 0.9)  # the same instant again is allowed (non-decreasing)
+    for bad in (float("nan"), -1.0, float("inf")):
+        with pytest.raises(ValueError, match=f"distance must be finite and >= 0, got {bad!r}"):
+            det.update(2.0, bad)
+    for bad in (float("nan"), float("inf"), float("-inf")):
+        with pytest.raises(ValueError, match=f"t must be finite, got {bad!r}"):
+            SignTestDetector(DetectorConfig()).update(bad, 1.0)
     with pytest.raises(ValueError, match="config"):
         SignTestDetector({"window": 3})
 
@@ -260,3 +266,74 @@ def test_a_deadband_of_a_few_sigma_detects_the_stopped_vehicle_and_spares_a_movi
         rng,
     )
     assert slow > 0.5
+
+
+# ------------------------------------------------------------------ boundaries
+
+
+def test_defaults_are_the_seeds() -> None:
+    # Section V's test with the values DetectorConfig documents as Section VI's: N = 20
+    # pairs, α = 0.05, no dead-band, threshold 0.05, a sample every 0.5 s, path length.
+    cfg = DetectorConfig()
+    assert (cfg.window, cfg.alpha, cfg.deadband, cfg.threshold, cfg.period, cfg.distance) == (
+        20,
+        0.05,
+        0.0,
+        0.05,
+        0.5,
+        "path",
+    )
+
+
+def test_the_largest_window_is_accepted_and_one_more_refused() -> None:
+    assert DetectorConfig(window=MAX_WINDOW).window == MAX_WINDOW == 10_000
+    with pytest.raises(ValueError, match="window"):
+        DetectorConfig(window=MAX_WINDOW + 1)
+
+
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("window", "20"), ("window", 20.0), ("window", True), ("alpha", "0.05"), ("alpha", True),
+     ("deadband", "0"), ("deadband", float("inf")), ("deadband", float("nan")),
+     ("threshold", "0.05"), ("threshold", float("inf")), ("period", "0.5"),
+     ("period", float("inf")), ("period", float("nan"))],
+)  # fmt: skip
+def test_config_takes_no_coerced_or_infinite_values(field: str, value: object) -> None:
+    with pytest.raises(ValueError, match=field):
+        DetectorConfig(**{field: value})
+
+
+def test_explicit_in_range_values_are_accepted() -> None:
+    cfg = DetectorConfig(window=1, alpha=0.5, deadband=0.01, threshold=0.0, period=0.1)
+    assert (cfg.window, cfg.alpha, cfg.deadband, cfg.threshold, cfg.period) == (
+        1,
+        0.5,
+        0.01,
+        0.0,
+        0.1,
+    )
+    with pytest.raises(ValueError, match="frozen"):
+        cfg.alpha = 0.1  # type: ignore[misc]
+
+
+def test_samples_are_frozen_and_hold_floats() -> None:
+    s = SignTestDetector(DetectorConfig()).update(1, 2)  # ints in, floats out
+    assert type(s.t) is float and type(s.distance) is float
+    with pytest.raises(AttributeError):
+        s.faulty = True  # type: ignore[misc]
+
+
+def test_p_equal_to_alpha_is_not_a_fault() -> None:
+    # N = 5: a window without a single decrease has p = 2^-5; the test is p < α.
+    n = 5
+    at = SignTestDetector(DetectorConfig(window=n, alpha=2.0**-n, threshold=0.0))
+    assert not any(s.faulty for s in feed(at, [1.0] * (n + 3)))
+    above = SignTestDetector(DetectorConfig(window=n, alpha=2.0**-n * 1.0001, threshold=0.0))
+    assert feed(above, [1.0] * (n + 1))[-1].faulty
+
+
+def test_a_distance_equal_to_the_threshold_is_not_a_fault() -> None:
+    n = 5
+    cfg = DetectorConfig(window=n, threshold=0.25)
+    assert not any(s.faulty for s in feed(SignTestDetector(cfg), [0.25] * (n + 3)))
+    assert feed(SignTestDetector(cfg), [0.2500001] * (n + 1))[-1].faulty
