@@ -118,6 +118,27 @@ def test_desim_run_refuses_a_held_directory_and_a_sweep_directory(
     assert (mine / ".tmp-notes.txt").read_text() == "my notes"
 
 
+def test_the_lock_of_a_killed_writer_is_taken_over(tmp_path: Path, pristine: Path) -> None:
+    out = tmp_path / "ds"
+    code = (
+        "import sys, time; from desim.dataset import writer_lock\n"
+        f"with writer_lock({str(out)!r}, 'desim sweep doomed'):\n"
+        "    print('held', flush=True); time.sleep(60)"
+    )
+    holder = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "held"
+        with pytest.raises(SweepError, match=rf"in use by pid {holder.pid} \(desim sweep doomed\)"):
+            run_sweep(SPEC, out, workers=0, progress=False)
+    finally:
+        holder.kill()
+        holder.wait(10)
+    assert f"pid {holder.pid}" in (out / ".desim.lock").read_text()  # the stale lock stays
+    report = run_sweep(SPEC, out, workers=0, progress=False)  # taken over: no refusal
+    assert report.complete == 6
+    pd.testing.assert_frame_equal(_runs(out), _runs(pristine))
+
+
 @pytest.mark.parametrize("name", ["../../escape", "a/b", ".hidden", "x\\y"])
 def test_a_name_with_a_path_in_it_is_refused_and_nothing_is_written(
     name: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
