@@ -65,6 +65,10 @@ class DetectorConfig(BaseModel):
         0.5, strict=True, gt=0, allow_inf_nan=False, description="sampling period, s"
     )
     distance: Literal["path", "euclidean"] = "path"
+    #: "sign": the seed's sign test on the distance to goal (Section V); "motion":
+    #: achieved against commanded displacement (desim.selfmotion), blind to a goal
+    #: that moves.  The other fields mean the same for both.
+    kind: Literal["sign", "motion"] = "sign"
 
 
 def sign_test_pvalue(k, n: int):
@@ -186,7 +190,9 @@ class SignTestDetector:
         """Smallest p the window can produce, 2^-N; no fault is possible if it is >= α."""
         return self._table[0]
 
-    def update(self, t: float, distance: float) -> DetectorSample:
+    def update(
+        self, t: float, distance: float, position: object = None, command: object = None
+    ) -> DetectorSample:
         """Push one sample and decide (docs/reading.md 3.5).
 
         Parameters
@@ -195,6 +201,9 @@ class SignTestDetector:
             Sample time, non-decreasing across calls.
         distance : float
             Distance to goal, finite and >= 0.
+        position, command
+            Ignored: the motion test's inputs (:mod:`desim.selfmotion`), accepted so
+            that callers feed either detector alike.
 
         Returns
         -------

@@ -97,7 +97,16 @@ class Recorder:
             self.timeseries.extend(rows)
 
     def detector_sample(
-        self, t: float, vehicle: int, distance: float, k: int | None, p: float | None, faulty: bool
+        self,
+        t: float,
+        vehicle: int,
+        distance: float,
+        k: int | None,
+        p: float | None,
+        faulty: bool,
+        position: tuple[float, float] = (math.nan, math.nan),
+        command: tuple[float, float] = (math.nan, math.nan),
+        stalled: bool = False,
     ) -> None:
         if self.record_detector:
             self.detector.append(
@@ -109,6 +118,11 @@ class Recorder:
                     k,
                     math.nan if p is None else float(p),
                     bool(faulty),
+                    float(position[0]),
+                    float(position[1]),
+                    float(command[0]),
+                    float(command[1]),
+                    bool(stalled),
                 )
             )
 

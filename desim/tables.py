@@ -90,6 +90,13 @@ DETECTOR_COLUMNS: dict[str, str] = {
     "k": "Int64",
     "p_value": "float64",
     "faulty": "bool",
+    # Both detectors' inputs (desim.selfmotion): measured position, commanded
+    # displacement over the next period, planner trap; an offline replay needs them.
+    "x": "float64",
+    "y": "float64",
+    "cmd_x": "float64",
+    "cmd_y": "float64",
+    "stalled": "bool",
 }
 #: One row per message copy the channel carried, with its fate.
 MESSAGE_COLUMNS: dict[str, str] = {
@@ -254,7 +261,7 @@ _MEANING = {
     "runs": "one row per run: identity, outcomes, provenance, then the swept parameters",
     "events": "FSM transitions, goal changes, faults injected and detected, violations",
     "timeseries": "each vehicle at each recording tick",
-    "detector": "each sign-test sample",
+    "detector": "each detector sample, with both tests' inputs",
     "messages": "each message copy the channel carried, with its fate",
 }
 

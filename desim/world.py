@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import simpy
 
-from desim.detector import DetectorSample, SignTestDetector
+from desim.detector import DetectorSample
 from desim.flow import FlowPath
 from desim.geometry import Tessellation, tessellate
 from desim.knowledge import Knowledge
@@ -24,6 +24,7 @@ from desim.recording import Recorder
 from desim.region import separate_coincident
 from desim.rng import Streams
 from desim.scenario import Scenario
+from desim.selfmotion import commanded_displacement, make_detector
 from desim.vehicles import Plans
 
 if TYPE_CHECKING:
@@ -121,7 +122,7 @@ class World:
         self.rec = Recorder(
             run_id=run_id, record_timeseries=rec.timeseries, record_detector=rec.detector
         )
-        self.detectors = [SignTestDetector(scenario.detector) for _ in range(n)]
+        self.detectors = [make_detector(scenario.detector) for _ in range(n)]
         self.detector_samples: list[DetectorSample | None] = [None] * n
         self.protocol_state: list[str] = ["-"] * n
         self.knowledge = Knowledge(scenario, streams, pos, self.normals, self.offsets)
@@ -226,15 +227,26 @@ class World:
         self.plans.extend = planner.complete_plan
 
     def detector_sample(self, i: int, path: FlowPath, P_i: np.ndarray) -> DetectorSample:
-        """One sign-test sample (seed V.B) from the latest plan of vehicle i."""
+        """One detector sample (seed V.B) from the latest plan of vehicle i.
+
+        Both tests' inputs are recorded whichever runs (the measured position and the
+        displacement the plan commands over one period at v_max, desim.selfmotion), so
+        a passive run can be replayed offline with either detector.
+        """
         cfg = self.sc.detector
         if cfg.distance == "path":
             distance = path.length_to_goal  # S_i, plus the straight rest when trapped
         else:
             distance = float(np.hypot(*(self.target[i] - P_i)))
-        s = self.detectors[i].update(self.env.now, distance)
+        pos = (float(P_i[0]), float(P_i[1]))
+        cmd = commanded_displacement(
+            path.points, self.sc.fleet.max_speed * cfg.period, self.plans.rest
+        )
+        s = self.detectors[i].update(self.env.now, distance, pos, cmd)
         self.detector_samples[i] = s
-        self.rec.detector_sample(self.env.now, i, distance, s.k, s.p_value, s.faulty)
+        self.rec.detector_sample(
+            self.env.now, i, distance, s.k, s.p_value, s.faulty, pos, cmd, bool(path.stalled)
+        )
         if s.changed is not None:
             self.rec.event(
                 self.env.now,
