@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -29,7 +30,14 @@ from desim.network import FINAL_FATES
 if TYPE_CHECKING:
     from desim.world import World
 
-__all__ = ["REACHED", "detection_outcomes", "monitor_outcomes", "protocol_outcomes", "run_outcomes"]
+__all__ = [
+    "REACHED",
+    "blockages",
+    "detection_outcomes",
+    "monitor_outcomes",
+    "protocol_outcomes",
+    "run_outcomes",
+]
 
 #: Situations the invariant monitor counts (which cases did a sweep exercise?),
 #: as `runs` columns ``reached_<name>``; a fixed list keeps every shard's schema equal.
@@ -60,6 +68,58 @@ def _col(frame: pd.DataFrame, name: str) -> list:
     return s.tolist()
 
 
+@dataclass(frozen=True)
+class Blockage:
+    """One real blockage (module docstring): its vehicle and interval, the detection
+    latency (NaN if undetected) and whether it counts as missed."""
+
+    vehicle: int
+    start: float
+    end: float
+    latency: float
+    missed: bool
+
+
+def blockages(
+    events: pd.DataFrame,
+    window: float,
+    duration: float,
+    detector: pd.DataFrame | None = None,
+    threshold: float = 0.0,
+) -> tuple[list[Blockage], list[tuple[float, int, object]]]:
+    """Each real blockage with its latency and whether it was missed, and the detections.
+
+    The per-fault half of :func:`detection_outcomes` (same arguments, same definitions,
+    module docstring): a :class:`Blockage` per injected blocking fault, and the
+    ``(t, vehicle, detail)`` of every ``fault_detected`` event.
+    """
+    rows = list(zip(_col(events, "kind"), _col(events, "t"), _col(events, "vehicle"),
+                    _col(events, "detail"), strict=True))  # fmt: skip
+    kinds = ("navigation", "stuck")
+    inj = [(v, t) for k, t, v, d in rows if k == "fault_injected" and d in kinds]
+    clr = [(v, t) for k, t, v, d in rows if k == "fault_cleared" and d in kinds]
+    det = [(t, v, d) for k, t, v, d in rows if k == "fault_detected"]
+    out: list[Blockage] = []
+    for vehicle, start in inj:
+        end = min((t for v, t in clr if v == vehicle and t >= start), default=math.inf)
+        vehicle, start, end = int(vehicle), float(start), float(end)
+        first = min((t for t, v, _ in det if v == vehicle and start <= t <= end + window),
+                    default=None)  # fmt: skip
+        missed = False
+        if _flagged_at(detector, vehicle, start):
+            latency = 0.0  # already declared faulty (an earlier, stacked fault)
+        elif first is not None:
+            latency = float(first) - start
+        else:
+            latency = math.nan
+            if end - start > window and start + window < duration:
+                # Judged when the window since the fault is full, the detector's first
+                # chance: meanwhile the others may have moved the goal to the vehicle.
+                missed = _far_from_goal(detector, vehicle, start + window, threshold)
+        out.append(Blockage(vehicle, start, end, latency, missed))
+    return out, det
+
+
 def detection_outcomes(
     events: pd.DataFrame,
     window: float,
@@ -76,35 +136,12 @@ def detection_outcomes(
     recorded with ``recording.detector = false``) every undetected long fault counts as
     missed, stacked or not.
     """
-    rows = list(zip(_col(events, "kind"), _col(events, "t"), _col(events, "vehicle"),
-                    _col(events, "detail"), strict=True))  # fmt: skip
-    blocking = ("navigation", "stuck")
-    inj = [(v, t) for k, t, v, d in rows if k == "fault_injected" and d in blocking]
-    clr = [(v, t) for k, t, v, d in rows if k == "fault_cleared" and d in blocking]
-    det = [(t, v, d) for k, t, v, d in rows if k == "fault_detected"]
-    blocks: list[tuple[int, float, float]] = []  # vehicle, start, end
-    for vehicle, start in inj:
-        end = min((t for v, t in clr if v == vehicle and t >= start), default=math.inf)
-        blocks.append((int(vehicle), float(start), float(end)))
-    latencies: list[float] = []
-    missed = 0
-    for vehicle, start, end in blocks:
-        first = min((t for t, v, _ in det if v == vehicle and start <= t <= end + window),
-                    default=None)  # fmt: skip
-        if _flagged_at(detector, vehicle, start):
-            latencies.append(0.0)  # already declared faulty (an earlier, stacked fault)
-        elif first is not None:
-            latencies.append(float(first) - start)
-        else:
-            latencies.append(math.nan)
-            if end - start > window and start + window < duration:
-                # Judged when the window since the fault is full, the detector's first
-                # chance: meanwhile the others may have moved the goal to the vehicle.
-                if _far_from_goal(detector, vehicle, start + window, threshold):
-                    missed += 1
+    blocks, det = blockages(events, window, duration, detector, threshold)
+    latencies = [b.latency for b in blocks]
+    missed = sum(b.missed for b in blocks)
     false_alarms = 0
     for t, v, detail in det:
-        real = any(b[0] == v and b[1] <= t and b[2] >= t - window for b in blocks)
+        real = any(b.vehicle == v and b.start <= t and b.end >= t - window for b in blocks)
         trapped = isinstance(detail, str) and "stalled=True" in detail
         if not (real or trapped):
             false_alarms += 1
