@@ -13,11 +13,18 @@ from scenarios import load
 
 
 def test_paper_fig5_elects_a_helper_and_beats_no_help() -> None:
+    """The seed's story (VI.A.2): one request, both healthy vehicles respond, one Offer,
+    one election, a lower final cost."""
     res = simulate(load("paper-fig5"))
     run = res.run
-    assert run["episodes_started"] >= 1
-    assert run["episodes_succeeded"] >= 1
-    assert run["helpers_elected"] >= 1
+    assert run["episodes_started"] == 1
+    assert run["episodes_succeeded"] == 1
+    assert run["helpers_elected"] == 1
+    msgs = res.messages[res.messages["copy"] == 0]
+    req = msgs[msgs["kind"] == "Request"]
+    assert len(req) == 2 and req["t_send"].nunique() == 1  # one broadcast, one per peer
+    assert (msgs["kind"] == "Response").sum() == 2
+    assert (msgs["kind"] == "Offer").sum() == 1 and (msgs["kind"] == "Accept").sum() == 1
     assert run["final_cost"] < 0.95 * run["no_help_final_cost"], run
     # The negotiation happened as in Figure 2: Request broadcast, Responses, an Offer,
     # an Accept, and the helper in MovingToWaypoint.
@@ -59,9 +66,10 @@ def test_helpers_accept_only_offers_eq5_says_are_better(
 def test_fixed_wait_oscillates_and_near_goal_exit_reduces_it() -> None:
     """Seed VI.A.2: with MovingToWaypoint as a fixed 10 s wait the fleet swings between
     configurations (cost goes up again after a help move, more helpers are sent), and
-    leaving the state near the goal removes or reduces it.  Measured on paper-fig5."""
-    fixed = simulate(load("paper-fig5"), baseline=False)
-    near = simulate(load("paper-fig5", ["protocol.exit_on_waypoint=true"]), baseline=False)
+    leaving the state near the goal removes or reduces it.  Measured on paper-fig5-churn
+    (re-requests every 2 s; paper-fig5 asks once and sends one helper)."""
+    fixed = simulate(load("paper-fig5-churn"), baseline=False)
+    near = simulate(load("paper-fig5-churn", ["protocol.exit_on_waypoint=true"]), baseline=False)
 
     def rebound(res) -> float:
         cost = res.timeseries.groupby("t")["cost"].first().to_numpy()

@@ -20,7 +20,10 @@ from .helpers import SPEC as TINY_SPEC
 #: options existed: options left off must draw nothing and change no plan.
 PINNED = {
     "corridor-swarm": "5a212803c8e86615de5c77d226694731dc534dbfa3f634283e5fa4393a53707c",
-    "fig5-swarm": "ec7d43e3a36e4eea8a0bc100903c9b3b4280067920ff747d474e82c61ad8cd6f",
+    # Re-pinned when paper-fig5 dropped re-requests and fig5-swarm set them back
+    # (protocol.rerequest_delay=2.0): the base's source table changed, every run's
+    # parameters did not.
+    "fig5-swarm": "9d568e63fb86d45ae6a2a4470939856a7b3de62aef68574bd650ecf21dcab0ce",
     "stress-small": "eeb77da0cfc4f7a01cb9a7fcf30f56ee523a690d67cef4d27b2a3b5d62e55680",
 }
 
