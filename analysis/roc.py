@@ -13,7 +13,9 @@ definitions (:func:`desim.outcomes.blockages`), adding
   window after the fault began by more than 10 % and 0.005: the others moved the goal
   towards the stopped vehicle) or ``other`` (the distance stayed flat or grew, and the
   test still did not fire: noise against the dead-band, a window not yet full);
-* false recoveries: a recovery declared while the vehicle was still blocked.
+* false recoveries: a recovery declared while the vehicle was still blocked, and of
+  those the ones declared farther from the goal than the threshold (``_far``: the test
+  itself changed its mind, rather than the goal coming within the threshold).
 
 The sweep is ``scenarios/builtin/sweeps/roc.toml``; :func:`plot_roc` draws the figure.
 """
@@ -118,12 +120,15 @@ def run_scores(
     vehicles = _vehicles(detector) if isinstance(detector, pd.DataFrame) else detector
     rows = []
     faulty = []
+    far = set()  # (t, vehicle) of recoveries declared farther than the threshold
     for v, a in vehicles:
         f = replay(a, cfg)
         faulty.append(f)
         for i in np.flatnonzero(f != np.concatenate([[False], f[:-1]])):
             kind = "fault_detected" if f[i] else "recovery_detected"
             rows.append((kind, float(a["t"][i]), v, f"stalled={bool(a['stalled'][i])}"))
+            if not f[i] and a["distance"][i] > cfg.threshold:
+                far.add((float(a["t"][i]), v))
     det_events = pd.DataFrame(rows, columns=["kind", "t", "vehicle", "detail"])
     ev = pd.concat([_fault_events(events), det_events], ignore_index=True)
     ev = ev.sort_values("t", kind="stable")
@@ -136,7 +141,7 @@ def run_scores(
     blocks, dets = blockages(ev, window, duration, det, cfg.threshold)
     out = {k: 0.0 for k in ("blocks", "judged", "detected", "latency_sum", "missed",
                             "false_alarms", "missed_goal_approached", "missed_other",
-                            "false_recoveries")}  # fmt: skip
+                            "false_recoveries", "false_recoveries_far")}  # fmt: skip
     for b in blocks:
         out["blocks"] += 1
         lat = b.latency
@@ -158,6 +163,7 @@ def run_scores(
             b.vehicle == v and b.start <= t < b.end for b in blocks
         ):
             out["false_recoveries"] += 1
+            out["false_recoveries_far"] += (t, v) in far
     out["vehicle_hours"] = len(vehicles) * duration / 3600.0
     return out
 
@@ -215,6 +221,7 @@ def roc_table(
             "missed_goal_approached": int(t["missed_goal_approached"]),
             "missed_other": int(t["missed_other"]),
             "false_recoveries": int(t["false_recoveries"]),
+            "false_recoveries_far": int(t["false_recoveries_far"]),
             "false_alarms": int(t["false_alarms"]),
         })  # fmt: skip
     return pd.DataFrame(rows)
