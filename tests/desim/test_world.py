@@ -194,7 +194,8 @@ def test_waypoint_event_is_shared_until_the_next_waypoint_then_renewed():
 
 
 def test_detector_samples_read_the_path_or_the_straight_distance():
-    path = SimpleNamespace(length_to_goal=0.75, stalled=False)
+    plan = np.array([[0.8, 0.3], [0.5, 0.7]])
+    path = SimpleNamespace(length_to_goal=0.75, stalled=False, points=plan)
     w = _world()
     w.target[1] = (0.5, 0.7)
     w.detector_sample(1, path, np.array([0.8, 0.3]))  # type: ignore[arg-type]
@@ -205,6 +206,11 @@ def test_detector_samples_read_the_path_or_the_straight_distance():
     assert w.rec.detector[0][2:4] == (1, 0.75)
     assert w2.rec.detector[0][2:4] == (1, pytest.approx(0.5, abs=1e-15))
     assert w.detector_samples[1] is not None and w.detector_samples[0] is None
+    # Both tests' inputs are recorded: the measured position and the command, the plan's
+    # first v_max * period (0.1 * 0.5 = 0.05 along (-0.6, 0.8)), and the trap flag.
+    assert w.rec.detector[0][7:9] == (0.8, 0.3)
+    assert w.rec.detector[0][9:11] == (pytest.approx(-0.03), pytest.approx(0.04))
+    assert w.rec.detector[0][11] is False
 
 
 def test_a_detector_flip_is_an_event_and_reaches_every_listener():
@@ -217,7 +223,7 @@ def test_a_detector_flip_is_an_event_and_reaches_every_listener():
     w.listeners.append(lambda i, kind: heard.append((-i, kind)))
     flips = []
     for d in (1.0, 1.0, 1.0, 0.5):
-        path = SimpleNamespace(length_to_goal=d, stalled=True)
+        path = SimpleNamespace(length_to_goal=d, stalled=True, points=w.pos[2:3])
         flips.append(w.detector_sample(2, path, w.pos[2]).changed)  # type: ignore[arg-type]
     assert flips == [None, "fault_detected", None, "recovery_detected"]
     assert heard == [(2, "fault_detected"), (-2, "fault_detected"),
