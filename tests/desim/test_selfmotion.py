@@ -136,3 +136,14 @@ def test_sign_runs_are_unchanged_by_the_new_inputs() -> None:
     ks = [again.update(t, x).k for t, x in zip(det["t"], det["distance"], strict=True)]
     assert [None if pd.isna(k) else int(k) for k in det["k"]] == ks
     assert ks[-1] is not None
+
+
+@pytest.mark.parametrize("noise", [0.0, 0.002])
+def test_a_unicycle_is_judged_like_the_seeds_figure_4(noise: float) -> None:
+    """paper-fig4 (a wheeled robot, two navigation faults): the motion test detects both
+    within the same latency as the sign test and raises no alarm while the robot turns
+    and tracks its path (measured: 3.0 s noise-free, 3.4 and 3.0 s at σ = 0.002)."""
+    sets = ["detector.kind='motion'", f"sensing.noise_sigma={noise}"]
+    run = simulate(load("paper-fig4", sets), baseline=False).run
+    assert all(0 < x <= 3.5 for x in run["detection_latencies"]), run["detection_latencies"]
+    assert run["false_alarms"] == 0 and run["missed_detections"] == 0
