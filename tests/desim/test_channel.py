@@ -372,7 +372,9 @@ def test_every_record_has_exactly_one_fate(case):
 
     def proc():
         for t, src, dst in sorted(sends):
-            yield env.timeout(t - env.now)
+            # env.now after a timeout is now + delay in floats, which can pass t by an
+            # ulp: never ask SimPy for a negative delay.
+            yield env.timeout(max(0.0, t - env.now))
             ids.extend(ch.broadcast(src, "b") if dst < 0 else [ch.send(src, dst, "u")])
 
     env.process(proc())
