@@ -118,7 +118,6 @@ class Monitor:
         self._delivered: Counter[tuple[int, object]] = Counter()
         self._served_max: dict[tuple[int, int], int] = {}  # (helper, requester) -> episode
         self._new: list[Violation] = []
-        self._t = 0.0
 
     @property
     def violations(self) -> tuple[Violation, ...]:
@@ -193,7 +192,6 @@ class Monitor:
         if not isinstance(state, MachineState) or state.vehicle != vehicle:
             raise ValueError(f"state must be vehicle {vehicle}'s MachineState, got {state!r}")
         self._new = []
-        self._t = float(t)
         transitions, actions = tuple(transitions), tuple(actions)
         before = self._state(vehicle)
         if isinstance(event, Received):

@@ -285,3 +285,104 @@ def test_same_seed_same_run():
     assert a[1] == b[1] and a[0].violations == b[0].violations
     c = simulate(cfg, np.random.default_rng(6), **STRESS)
     assert c[1] != a[1]
+
+
+# ---------------------------------------------------------------- exact counts
+
+
+@pytest.mark.parametrize(
+    ("variant", "sent", "transitions", "violations"),
+    [("paper", 6, 16, {"violation:orphan": 1}), ("hardened", 7, 17, {}), ("robust", 7, 17, {})],
+)
+def test_an_election_is_counted_exactly(variant, sent, transitions, violations) -> None:
+    # Request, two Responses, Offer, Accept, the loser's Decline (and the Confirm of
+    # the variants that have one); paper forgets its helper once it accepted (orphan).
+    f = Fleet(variant)
+    f.elect(0, 1, others=(2,))
+    assert dict(f.mon.counters) == {
+        "DeclinePending": 1, "messages_sent": sent, "timeout:response": 1,
+        "transitions": transitions, **violations,
+    }  # fmt: skip
+    assert [(d, type(m).__name__) for d, m in f.net] == [(2, "Decline")]
+
+
+def test_a_duplicate_a_stale_timer_and_a_late_accept_are_counted_once_each() -> None:
+    f = Fleet("hardened")
+    f.feed(0, FaultDetected(P0))
+    f.net.append(next((d, m) for d, m in f.net if d == 1))  # a second copy of the Request
+    f.mon.in_flight(1, f.net[-1][1])
+    f.deliver(1, Request, cost=1.0)
+    assert f.mon.counters.get("duplicates", 0) == 0
+    f.deliver(1, Request, cost=1.0)
+    assert f.mon.counters.get("duplicates", 0) == 1
+    token = dict(f.m[0].timers)["response"]
+    f.deliver(0, Response, src=1, cost=0.5)
+    f.fire(0, "response")
+    assert f.mon.counters.get("timeout:response", 0) == 1
+    f.feed(0, TimerFired("response", token))  # fired already: stale now
+    assert (
+        f.mon.counters.get("stale_timer", 0) == 1 and f.mon.counters.get("timeout:response", 0) == 1
+    )
+    f.deliver(1, Offer)
+    f.deliver(0, Accept)
+    assert f.mon.counters.get("late_accept", 0) == 0
+    g = Fleet("paper")
+    g.feed(0, FaultDetected(P0))
+    for h in (1, 2):
+        g.deliver(h, Request, cost=1.0)
+        g.deliver(0, Response, src=h, cost=0.5)
+    g.fire(0, "response")
+    g.deliver(1, Offer)
+    g.fire(0, "reply")
+    g.deliver(2, Offer)
+    g.deliver(0, Accept, src=1)  # the Offer it answers was withdrawn: late
+    assert g.mon.counters.get("late_accept", 0) == 1
+    assert g.mon.counters.get("violation:double_assignment", 0) == 1
+    assert g.mon.counters.get("violation:orphan", 0) == 2
+
+
+def test_messages_of_closed_episodes_are_counted_for_requesters_and_helpers() -> None:
+    f = Fleet("hardened")
+    f.elect(0, 1, others=(2,))
+    assert f.mon.counters.get("closed_episode_messages", 0) == 0
+    old_request = Request(0, P0, 1)  # episode 1, long served by 1
+    f.feed(1, Received(old_request, 1.0))
+    assert f.mon.counters.get("closed_episode_messages", 0) == 1
+    g = Fleet("hardened")
+    g.feed(0, FaultDetected(P0))
+    g.deliver(1, Request, cost=1.0)
+    g.fire(0, "response")  # episode 1 closed without a candidate
+    g.deliver(0, Response, src=1, cost=0.5)  # its Response comes late: closed
+    assert g.mon.counters.get("closed_episode_messages", 0) == 1
+    h = Fleet("hardened")
+    h.feed(0, FaultDetected(P0))
+    h.deliver(1, Request, cost=1.0)
+    h.deliver(0, Response, src=1, cost=0.5)  # the open episode's: not closed
+    assert h.mon.counters.get("closed_episode_messages", 0) == 0
+
+
+def test_a_stay_of_exactly_timeout_plus_margin_is_not_late() -> None:
+    f = Fleet("paper", offer_timeout=2.0, response_timeout=10.0)
+    f.mon.margin = 0.5
+    f.feed(0, FaultDetected(P0))
+    f.t = 0.4
+    f.deliver(1, Request, cost=1.0)  # 1 in WaitingOffer from t = 0.5 exactly
+    assert f.mon.finish(3.0) == ()  # 2.5 s = 2.0 + 0.5: not more than allowed
+    assert [v.property for v in f.mon.finish(3.0 + 1e-9)] == ["liveness"]
+    assert "in WaitingOffer for 2.5 s > 2.5 s" in f.mon.violations[-1].detail
+
+
+def test_the_margin_defaults_to_half_a_second_and_may_be_zero() -> None:
+    assert Monitor(ProtocolConfig()).margin == 0.5
+    assert Monitor(ProtocolConfig(), margin=0.0).margin == 0.0
+
+
+def test_transitions_and_actions_may_be_any_iterables() -> None:
+    a, b = Fleet("robust"), Fleet("robust")
+    a.elect(0, 1)
+    cfg = b.cfg
+    for v, event in [(0, FaultDetected(P0))]:
+        b.m[v], actions, transitions = step(b.m[v], event, cfg, b.var)
+        b.mon.observe(0.1, v, event, iter(transitions), iter(actions), b.m[v])
+    assert b.mon.counters.get("transitions", 0) == len(transitions) > 0
+    assert b.mon.counters.get("messages_sent", 0) == 1
