@@ -1,13 +1,18 @@
-"""One self-contained HTML report of a dataset (``desim report DIR``).
+"""One self-contained HTML report of a dataset (``desim report DIR``; docs/report.md).
 
-Sections: summary, detection (seed Section V), cost against the no-help baseline and the
-best reachable configuration (eq. 2, :mod:`analysis.optimum`), help protocol (Section
-IV), network, violations per property, worst runs with their replay commands, errors.
-Metrics are plotted against every swept parameter (:func:`analysis.load.param_columns`);
-when nothing varies, their distributions over runs are shown instead. Figures
-(:mod:`analysis.report_figures`) are PNGs embedded as base64 ``data:`` URIs and the CSS
-is inline (:mod:`analysis.report_html`), so the file references nothing outside itself
-and can be mailed or archived as is. Nothing in it depends on the clock.
+The headline answers come first (:mod:`analysis.report_headline`: does help pay, by
+protocol variant; detection latency, misses and false alarms; violations by property
+with the run ids and the replay and shrink commands), then the effect of each factor
+(:mod:`analysis.report_factors`: parameters summarized, factors ranked by the variance
+of the cost change they explain, each outcome against each factor's groups, and the
+interaction of the two most influential), then the detail tables: detection (seed
+Section V), cost against the no-help baseline and the best reachable configuration (eq.
+2, :mod:`analysis.optimum`, on a sample of runs of a large sweep: it is the costliest
+part), help protocol (Section IV), network, worst runs with their replay commands,
+errors. Figures (:mod:`analysis.report_figures`) are PNGs embedded as base64 ``data:``
+URIs and the CSS is inline (:mod:`analysis.report_html`), so the file references
+nothing outside itself and can be mailed or archived as is. Nothing in it depends on
+the clock.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ from __future__ import annotations
 import html
 import json
 import shlex
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,82 +28,19 @@ import numpy as np
 import pandas as pd
 
 from analysis import metrics as M
+from analysis import report_factors as F
 from analysis.best_costs import dataset_best_costs
 from analysis.load import Dataset, load, param_columns
-from analysis.report_figures import (
-    COST_PANELS,
-    DETECTION_PANELS,
-    PROTOCOL_PANELS,
-    against_params,
-    fates_figure,
-    histograms,
-    is_numeric,
-)
-from analysis.report_html import document, metric_text, note, table
+from analysis.report_figures import fates_figure, histograms
+from analysis.report_headline import detection_answer, help_answer, violations_answer
+from analysis.report_html import document, figure, note, raw_table, table
 
 __all__ = ["write_report"]
 
-_MAX_PLOTTED_PARAMS = 6
-_MAX_LEVELS = 12  # a numeric parameter with more distinct values is binned
-_BINS = 5
 _WORST = 10
-
-
-def _plottable(runs: pd.DataFrame, params: list[str]) -> list[str]:
-    """Swept parameters worth an axis: numeric ones, or with few distinct values."""
-    out = [p for p in params if is_numeric(runs, p) or runs[p].astype(str).nunique() <= 24]
-    return out[:_MAX_PLOTTED_PARAMS]
-
-
-def _binned(runs: pd.DataFrame, params: list[str]) -> tuple[pd.DataFrame, list[str]]:
-    """A copy of ``runs`` where each numeric parameter with many values (a random factor:
-    one value per run; more than ``_MAX_LEVELS`` or than half the runs) is replaced by the
-    median of its quantile bin, so that groups hold several runs; and their names."""
-    out, names = runs, []
-    for p in params:
-        levels = runs[p].nunique()
-        if not is_numeric(runs, p) or levels <= max(_BINS, min(_MAX_LEVELS, len(runs) // 2)):
-            continue
-        if out is runs:
-            out = runs.copy()
-        bins = pd.qcut(runs[p], _BINS, duplicates="drop")
-        out[p] = runs[p].groupby(bins, observed=True).transform("median")
-        names.append(p)
-    return out, names
-
-
-def _key_figures(det: pd.DataFrame, cost: pd.DataFrame, proto: pd.DataFrame) -> str:
-    """Key figures over all usable runs, with 95% intervals in brackets."""
-    spec = [
-        (det, "runs", "runs analysed", ""),
-        (det, "faults", "faults injected", ""),
-        (det, "detected_fraction", "faults detected", ""),
-        (det, "latency_median", "median detection latency", "s"),
-        (det, "latency_p90", "90th percentile detection latency", "s"),
-        (det, "missed_detections", "missed detections", ""),
-        (det, "false_alarm_rate", "false alarms", "per vehicle-hour"),
-        (cost, "final_cost_mean", "mean final cost J", ""),
-        (cost, "cost_vs_no_help_mean", "mean final cost vs no help", ""),
-        (cost, "improved_fraction", "runs improved by the protocol", ""),
-        (cost, "regret_mean", "mean regret vs best configuration", ""),
-        (cost, "regret_max", "max regret", ""),
-        (proto, "episodes_started", "help episodes", ""),
-        (proto, "success_rate", "episode success rate", ""),
-        (proto, "time_to_resolution_mean", "mean time to resolution", "s"),
-        (proto, "violations", "invariant violations", ""),
-    ]
-    rows = []
-    for frame, col, label, unit in spec:
-        if len(frame):
-            text = metric_text(frame.iloc[0], col, unit)
-            if text is not None:
-                rows.append({"figure": label, "value [95% interval]": text})
-    return table(pd.DataFrame(rows))
-
-
-def _per_param(fn, runs: pd.DataFrame, params: list[str], **kw) -> dict[str, pd.DataFrame]:
-    """The metric table ``fn`` by each parameter alone (the others pooled)."""
-    return {p: fn(runs, [p], **kw) for p in params}
+#: Runs whose best reachable configuration is solved (a uniform sample of larger sweeps).
+MAX_REGRET_RUNS = 200
+_GROUP = "group"  # the column holding a factor's group label in the detail tables
 
 
 def _replay(root: str, run_id: int) -> str:
@@ -128,17 +71,26 @@ def _sweep_info(root: Path) -> str:
             if k in info}  # fmt: skip
     if not keep:
         return ""
-    return "<p>" + ", ".join(f"{html.escape(k)}: <code>{html.escape(str(v))}</code>"
+
+    def text(v: object) -> str:  # code_version is a dict: desim 0.1.0, git 19c842e, ...
+        if isinstance(v, dict):
+            return ", ".join(f"{a} {str(b)[:12]}" for a, b in v.items())
+        return str(v)
+
+    return "<p>" + ", ".join(f"{html.escape(k)}: <code>{html.escape(text(v))}</code>"
                              for k, v in keep.items()) + "</p>"  # fmt: skip
 
 
 @dataclass(frozen=True, eq=False)
 class _Inputs:
-    """What the sections read: the runs, their grouping for figures, the regret baseline.
+    """What the sections read: the runs, their per-run outcomes, the factors' groups,
+    the regret baseline.
 
-    ``g_runs`` is ``runs`` with the ``binned`` parameters replaced by their bin medians;
-    ``plotted`` are the parameters given an axis; ``best`` is None without regret; ``rng``
-    is the one bootstrap source, drawn from by the sections in report order.
+    ``groups`` are the factors with a trend to show (:func:`F.factor_groups`), most
+    influential first; ``g_runs`` is ``runs`` with a ``group`` column holding the first
+    one's group label (the detail tables' key; all runs one group without factors);
+    ``best`` is None without regret; ``rng`` is the one bootstrap source, drawn from by
+    the sections in report order.
     """
 
     root: Path
@@ -146,37 +98,81 @@ class _Inputs:
     status: pd.Series
     ok_runs: pd.DataFrame
     params: list[str]
-    plotted: list[str]
+    per: pd.DataFrame
+    groups: list[F.Groups]
     g_runs: pd.DataFrame
-    binned: list[str]
+    key: list[str]
     best: pd.DataFrame | None
+    regret_note: str
     per_run: pd.DataFrame
     rng: np.random.Generator
 
 
-def _read_inputs(dataset_dir: str | Path, seed: int, best_starts: int, regret: bool) -> _Inputs:
+def _ranked(runs: pd.DataFrame, per: pd.DataFrame, params: list[str]) -> list[F.Groups]:
+    """The factors with groups, most influential first (η² of the cost change, else of
+    violating, else of detected faults), ties in column order."""
+    ok = runs.loc[per.index]
+    groups = [g for g in (F.factor_groups(ok[p]) for p in params) if g is not None]
+    for outcome in ("cost_change", "violating", "detected"):
+        eta = F.influence(per, groups, outcome)
+        if any(np.isfinite(v) for v in eta.values()):
+            return sorted(groups, key=lambda g: -np.nan_to_num(eta[g.factor], nan=-1.0))
+    return groups
+
+
+def _regret(ds: Dataset, ok_runs: pd.DataFrame, seed: int, starts: int):
+    """The best configurations of at most MAX_REGRET_RUNS runs (a seeded uniform sample of
+    a larger sweep) and the note saying so."""
+    if len(ok_runs) <= MAX_REGRET_RUNS:
+        return dataset_best_costs(ds, seed=seed, starts=starts), ""
+    ids = np.sort(np.random.default_rng(seed).choice(
+        ok_runs["run_id"].to_numpy(), MAX_REGRET_RUNS, replace=False))  # fmt: skip
+    sub = Dataset(ds.path, ds.columns, ds.filters, ds.files)
+    sub._cache["runs"] = ok_runs[ok_runs["run_id"].isin(ids)]
+    return dataset_best_costs(sub, seed=seed, starts=starts), (
+        f"regret is computed on a uniform random sample of {MAX_REGRET_RUNS} of the "
+        f"{len(ok_runs)} runs (the best configuration is a multi-start solve per run)"
+    )
+
+
+def _read_inputs(dataset_dir: str | Path, seed: int, best_starts: int, regret: bool, bar):
     """Load the dataset and compute what every section shares (raises if it has no run)."""
     root = Path(dataset_dir)
     ds: Dataset = load(root)
     runs = ds.runs
     if not len(runs):
         raise ValueError(f"dataset_dir {str(dataset_dir)!r} has no finished run")
+    bar.update()
     rng = np.random.default_rng(seed)
     params = param_columns(runs)
-    plotted = _plottable(runs, params)
-    g_runs, binned = _binned(runs, plotted)
     status = runs["status"].astype(str) if "status" in runs else pd.Series(["ok"] * len(runs))
     ok_runs = runs[status != "error"]
-    best = None
+    per = F.per_run_outcomes(runs)
+    groups = _ranked(runs, per, params)
+    g_runs = runs.copy()
+    key: list[str] = []
+    if groups:
+        g = groups[0]
+        labels = pd.Series([g.labels[c] if c >= 0 else "none" for c in g.codes], index=per.index)
+        g_runs[_GROUP] = labels.reindex(runs.index).fillna("none").to_numpy()
+        if g.kind == "categorical":
+            g_runs[_GROUP] = g_runs[_GROUP].astype(str)
+        key = [_GROUP]
+    best, regret_note = None, ""
     if regret and len(ok_runs):
-        best = dataset_best_costs(ds, seed=seed, starts=best_starts)
-    per_run = M.run_costs(runs, best, plotted)
-    for c in ("detection_latency_mean", "false_alarms", "status", "event_digest"):
-        if c in runs:
+        best, regret_note = _regret(ds, ok_runs, seed, best_starts)
+    bar.update()
+    per_run = M.run_costs(runs, best, [p for p in params if p in runs][:6])
+    for c in ("detection_latency_mean", "false_alarms", "status"):
+        if c in runs and c not in per_run:
             per_run = per_run.merge(runs[["run_id", c]], on="run_id", how="left")
+    names = F.violated_properties(runs)
+    per_run = per_run.merge(pd.DataFrame({"run_id": runs["run_id"], "violated": names}),
+                            on="run_id", how="left")  # fmt: skip
     return _Inputs(
-        root=root, runs=runs, status=status, ok_runs=ok_runs, params=params,
-        plotted=plotted, g_runs=g_runs, binned=binned, best=best, per_run=per_run, rng=rng,
+        root=root, runs=runs, status=status, ok_runs=ok_runs, params=params, per=per,
+        groups=groups, g_runs=g_runs, key=key, best=best, regret_note=regret_note,
+        per_run=per_run, rng=rng,
     )  # fmt: skip
 
 
@@ -187,6 +183,7 @@ def write_report(
     seed: int = 0,
     best_starts: int = 8,
     regret: bool = True,
+    progress: bool = False,
 ) -> Path:
     """Write the HTML report of the dataset at ``dataset_dir`` to ``out_html``.
 
@@ -198,34 +195,54 @@ def write_report(
     seed : seeds the bootstrap intervals and the best-configuration random starts.
     best_starts : random starts of the best-configuration solver per distinct problem.
     regret : compute the best configuration (the costliest part; off: no regret).
+    progress : a progress bar on stderr, one step per section.
 
     Returns
     -------
     The path written.
     """
-    d = _read_inputs(dataset_dir, seed, best_starts, regret)
-    out = Path(out_html)
-    # The bootstrap draws from d.rng in this order: all runs first, then section by section.
-    det_all = M.detection_metrics(d.runs, rng=d.rng)
-    cost_all = M.cost_metrics(d.runs, best=d.best, rng=d.rng)
-    parts = [
-        f"<h1>desim report: {html.escape(str(d.root))}</h1>",
-        _sweep_info(d.root),
-        *_summary_section(d, det_all, cost_all),
-        *_detection_section(d, det_all),
-        *_cost_section(d, cost_all, best_starts),
-        *_protocol_section(d),
-        *_network_section(d),
-        *_violations_section(d),
-        *_worst_section(d),
-    ]
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(document(d.root, parts), encoding="utf-8")
+    from tqdm import tqdm
+
+    from analysis.report_effects import effects_section
+
+    with tqdm(total=10, desc="report", unit="step", file=sys.stderr, disable=not progress,
+              leave=False) as bar:  # fmt: skip
+        d = _read_inputs(dataset_dir, seed, best_starts, regret, bar)
+        out = Path(out_html)
+        # The bootstrap draws from d.rng in this order: all runs first, then by section.
+        det_all = M.detection_metrics(d.runs, rng=d.rng)
+        cost_all = M.cost_metrics(d.runs, best=d.best, rng=d.rng)
+        parts = [
+            f"<h1>desim report: {html.escape(str(d.root))}</h1>",
+            _sweep_info(d.root),
+            *_summary_section(d),
+        ]
+        root = str(d.root)
+        steps = [
+            lambda: [
+                "<h2>At a glance</h2>",
+                *help_answer(d.runs, d.per),
+                *detection_answer(det_all, d.per),
+                *violations_answer(d.runs, d.per, root),
+            ],
+            lambda: effects_section(d.runs, d.per, d.groups),
+            lambda: _detection_section(d, det_all),
+            lambda: _cost_section(d, cost_all, best_starts),
+            lambda: _protocol_section(d),
+            lambda: _network_section(d),
+            lambda: _violations_section(d),
+            lambda: _worst_section(d),
+        ]
+        for step in steps:
+            parts.extend(step())
+            bar.update()
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(document(d.root, parts), encoding="utf-8")
     return out
 
 
-def _summary_section(d: _Inputs, det_all: pd.DataFrame, cost_all: pd.DataFrame) -> list[str]:
-    """Run counts, the swept parameters' values and the key figures over all runs."""
+def _summary_section(d: _Inputs) -> list[str]:
+    """Run counts, and the swept parameters summarized (range, distribution, count)."""
     runs = d.runs
     counts = d.status.value_counts().to_dict()
     parts = [
@@ -235,123 +252,133 @@ def _summary_section(d: _Inputs, det_all: pd.DataFrame, cost_all: pd.DataFrame) 
         f"; total wall time {float(runs.get('wall_s', pd.Series([0.0])).sum()):.1f} s.</p>",
     ]
     if d.params:
-        parts.append(_swept_values(runs, d.params))
+        parts.append(table(F.summarize_params(runs, d.params)))
+        parts.append(note(
+            "Parameters that vary across runs. grid: the values a sweep's factors list; "
+            "continuous: drawn per run (range and quartiles); structured: per-run lists "
+            "(faults, partitions) as JSON text, not plotted."
+        ))  # fmt: skip
     else:
         parts.append(note("no parameter varies across runs: distributions over runs shown"))
-    if d.binned:
-        parts.append(note(
-            f"continuous parameters grouped into {_BINS} quantile bins, each labelled by its "
-            f"median value: {', '.join(d.binned)}"
-        ))  # fmt: skip
-    parts.append(_key_figures(det_all, cost_all, M.protocol_metrics(runs)))
     return parts
 
 
-def _swept_values(runs: pd.DataFrame, params: list[str]) -> str:
-    """Each swept parameter with its first eight values, sorted."""
-    vals = {
-        p: [f"{v:.4g}" for v in sorted(runs[p].dropna().unique())]
-        if is_numeric(runs, p)
-        else sorted({str(v) for v in runs[p].tolist()})
-        for p in params
-    }
-    return "<p>Swept parameters: " + "; ".join(
-        f"<code>{html.escape(p)}</code> = {html.escape(', '.join(v[:8]))}"
-        + (" …" if len(v) > 8 else "") for p, v in vals.items()) + "</p>"  # fmt: skip
+def _by(d: _Inputs) -> str:
+    return f" by {html.escape(d.groups[0].factor)}" if d.groups else ""
 
 
 def _detection_section(d: _Inputs, det_all: pd.DataFrame) -> list[str]:
-    """Sign-test detection per group, against each swept parameter or as a histogram."""
-    parts = ["<h2>Fault detection (sign test, seed Section V)</h2>"]
-    det = M.detection_metrics(d.g_runs, d.plotted, rng=d.rng) if d.plotted else det_all
-    parts.append(table(det))
+    """Sign-test detection by the most influential factor, or as a histogram."""
+    parts = [f"<h2>Fault detection (sign test, seed Section V){_by(d)}</h2>"]
+    det = M.detection_metrics(d.g_runs, d.key, rng=d.rng) if d.key else det_all
+    parts.append(table(_named(d, det)))
+    parts.append(
+        note(
+            "detected_fraction: detected / injected blockages; never_detected = "
+            "missed + not judged (see At a glance for the definitions)."
+        )
+    )
     if det.attrs.get("missing"):
         parts.append(note(f"columns missing: {', '.join(det.attrs['missing'])}"))
-    if d.plotted:
-        tabs = _per_param(M.detection_metrics, d.g_runs, d.plotted, rng=d.rng)
-        parts.append(
-            against_params(tabs, DETECTION_PANELS, d.g_runs, "detection vs swept parameters")
-        )
-    elif "detection_latencies" in d.runs:
+    if not d.groups and "detection_latencies" in d.runs:
         lat = M.flatten_latencies(d.ok_runs["detection_latencies"])
-        parts.append(histograms([(lat, "detection latency (s)")], "detection latency"))
+        parts.append(
+            figure(
+                histograms([(lat, "detection latency (s)")], "detection latency"),
+                "Latency of every detected blockage, injection to detection.",
+            )
+        )
     return parts
+
+
+def _named(d: _Inputs, frame: pd.DataFrame) -> pd.DataFrame:
+    """A detail table with its group column named after the factor."""
+    if not d.groups or _GROUP not in frame:
+        return frame
+    return frame.rename(columns={_GROUP: d.groups[0].factor})
 
 
 def _cost_section(d: _Inputs, cost_all: pd.DataFrame, best_starts: int) -> list[str]:
     """Final cost against the no-help baseline and the best configuration (eq. 2)."""
-    parts = ["<h2>Coverage cost (eq. 2)</h2>"]
+    parts = [f"<h2>Coverage cost (eq. 2){_by(d)}</h2>"]
     parts.append(note(
         "cost vs no help = final / no_help_final_cost − 1 (same seed, protocol off; < 0: the "
         "protocol helped). Regret = final / best − 1, best = lowest cost found centrally "
         f"(multi-start constrained Lloyd, {best_starts} random starts + the run's final "
         "positions) with the failed vehicles fixed at their final positions."
     ))  # fmt: skip
+    if d.regret_note:
+        parts.append(note(d.regret_note))
     best = d.best
-    cost = M.cost_metrics(d.g_runs, d.plotted, best=best, rng=d.rng) if d.plotted else cost_all
-    parts.append(table(cost))
+    cost = M.cost_metrics(d.g_runs, d.key, best=best, rng=d.rng) if d.key else cost_all
+    parts.append(table(_named(d, cost)))
     if best is not None and best["note"].notna().any():
         bad = best[best["note"].notna()]
         parts.append(note(f"no best configuration for {len(bad)} runs: {bad['note'].iloc[0]}"))
-    if d.plotted:
-        tabs = _per_param(M.cost_metrics, d.g_runs, d.plotted, best=best, rng=d.rng)
-        parts.append(against_params(tabs, COST_PANELS, d.g_runs, "cost vs swept parameters"))
-    else:
+    if not d.groups:
         hs = [(d.per_run[c].to_numpy(float) * 100, lab) for c, lab in
               (("cost_vs_no_help", "final cost vs no help (%)"),
                ("regret", "regret vs best configuration (%)")) if c in d.per_run]  # fmt: skip
-        parts.append(histograms(hs, "cost over runs"))
+        parts.append(
+            figure(
+                histograms(hs, "cost over runs"),
+                "Each run once: its final cost "
+                "against the same seed without help, and against the best.",
+            )
+        )
     return parts
 
 
 def _protocol_section(d: _Inputs) -> list[str]:
-    """Help-episode outcomes per group (seed Section IV), skipped without the counters."""
-    parts = ["<h2>Help protocol (seed Section IV)</h2>"]
-    proto = M.protocol_metrics(d.g_runs, d.plotted)
+    """Help-episode outcomes by the most influential factor (seed Section IV)."""
+    parts = [f"<h2>Help protocol (seed Section IV){_by(d)}</h2>"]
+    proto = M.protocol_metrics(d.g_runs, d.key)
     if len(proto.attrs["missing"]) == len(M.PROTOCOL_COLUMNS):
         parts.append(note("this dataset has no protocol columns (episodes_*, ...): skipped"))
         return parts
     if proto.attrs["missing"]:
         parts.append(note(f"columns missing: {', '.join(proto.attrs['missing'])}"))
-    parts.append(table(proto))
-    if d.plotted:
-        tabs = _per_param(M.protocol_metrics, d.g_runs, d.plotted)
-        parts.append(
-            against_params(tabs, PROTOCOL_PANELS, d.g_runs, "protocol vs swept parameters")
-        )
+    parts.append(table(_named(d, proto)))
     return parts
 
 
 def _network_section(d: _Inputs) -> list[str]:
-    """Message records by fate, by the first plotted parameter."""
-    parts = ["<h2>Network: messages by fate</h2>"]
-    keys = d.plotted[:1]
-    net = M.network_metrics(d.g_runs, keys)
+    """Message records by fate, by the most influential factor."""
+    parts = [f"<h2>Network: messages by fate{_by(d)}</h2>"]
+    net = M.network_metrics(d.g_runs, d.key)
     if not len(net) or net["messages"].sum() == 0:
         parts.append(note("no messages were sent in these runs"))
         return parts
     wide = (
-        net.pivot_table(index=keys or None, columns="fate", values="messages", aggfunc="sum")
-        if keys
-        else net.set_index("fate")[["messages"]].T
+        net.pivot_table(index=d.key, columns="fate", values="messages", aggfunc="sum")
+        if d.key
+        else net.set_index("fate")[["messages"]].T.rename(index={"messages": "all runs"})
     )
-    wide = wide.loc[:, wide.sum(axis=0) > 0]  # fates that never happened: no column
-    wide.insert(0, "records", wide.sum(axis=1))
-    wide.columns.name = None
-    parts.append(note("message records by fate (a duplicate copy is its own record)"))
-    parts.append(table(wide.reset_index(drop=not keys)))
-    parts.append(fates_figure(d.g_runs, d.plotted))
+    wide = wide.loc[:, wide.sum(axis=0) > 0].fillna(0)  # fates that never happened: none
+    if d.groups and d.groups[0].numeric:
+        order = d.groups[0].labels
+        wide = wide.reindex([lab for lab in order if lab in wide.index])
+    factor = d.groups[0].factor if d.groups else "dataset"
+    shown = wide.copy()
+    shown.insert(0, "records", shown.sum(axis=1))
+    shown.columns.name = None
+    parts.append(table(_named(d, shown.reset_index(drop=not d.key))))
+    parts.append(figure(fates_figure(wide, factor), (
+        "Share of message records by fate: delivered, dropped by loss, partition or range, "
+        "undeliverable (no route), duplicated (an extra copy, itself a record)."
+    )))  # fmt: skip
     return parts
 
 
 def _violations_section(d: _Inputs) -> list[str]:
     """Violations per safety property and group, and the runs with status violation."""
-    parts = ["<h2>Violations per property</h2>"]
-    vio = M.violation_metrics(d.g_runs, d.plotted[:1])
+    parts = [f"<h2>Violations per property{_by(d)}</h2>"]
+    vio = M.violation_metrics(d.g_runs, d.key)
     if vio.attrs["missing"]:
         parts.append(note("this dataset has no violations_<property> columns: skipped"))
     else:
-        parts.append(table(vio))
+        vio = vio[vio.groupby("property")["violations"].transform("sum") > 0]
+        parts.append(table(_named(d, vio)) if len(vio) else note("no property was violated"))
     bad_status = int((d.status == "violation").sum())
     parts.append(f"<p>runs with status <code>violation</code>: {bad_status}</p>")
     return parts
@@ -361,7 +388,7 @@ def _worst_section(d: _Inputs) -> list[str]:
     """The runs of highest regret and cost vs no help, then errors, with replay commands."""
     root = str(d.root)
     extra = ["final_cost", "no_help_final_cost", "best_cost", "regret", "cost_vs_no_help",
-             "status", *d.plotted]  # fmt: skip
+             "status", "violated"]  # fmt: skip
     parts = [
         "<h2>Worst runs</h2>",
         "<h3>Highest regret</h3>" + _worst(d.per_run, "regret", root, extra),
@@ -371,12 +398,21 @@ def _worst_section(d: _Inputs) -> list[str]:
     errs = d.runs[d.status.isin(["error", "violation"])]
     if not len(errs):
         return [*parts, note("none")]
-    rows = "".join(
-        f"<tr><td>{int(r.run_id)}</td><td>{html.escape(str(r.status))}</td>"
-        f"<td>{html.escape(str(getattr(r, 'error', '') or ''))[:300]}</td>"
-        f"<td><code>{html.escape(_replay(root, r.run_id))}</code></td></tr>"
-        for r in errs.head(50).itertuples()
-    )
-    errors = ("<table><tr><th>run_id</th><th>status</th><th>error</th><th>replay</th>"
-              f"</tr>{rows}</table>")  # fmt: skip
-    return [*parts, errors]
+    names = F.violated_properties(errs)
+    rows = []
+    for r, violated in zip(errs.head(50).itertuples(), names.head(50), strict=True):
+        err = getattr(r, "error", None)
+        err = "" if err is None or (isinstance(err, float) and np.isnan(err)) else str(err)
+        rows.append(
+            [
+                str(int(r.run_id)),
+                html.escape(str(r.status)),
+                html.escape(violated),
+                html.escape(err[:300]),
+                f"<code>{html.escape(_replay(root, r.run_id))}</code>",
+            ]
+        )
+    parts.append(raw_table(["run_id", "status", "violated", "error", "replay"], rows))
+    if len(errs) > 50:
+        parts.append(note(f"{len(errs) - 50} more runs not shown"))
+    return parts

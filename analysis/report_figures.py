@@ -1,10 +1,18 @@
 """The figures of the HTML report (:mod:`analysis.report`), as embedded ``<img>`` elements.
 
-Metrics against each swept parameter (one row of panels per parameter, one column per
-metric, 95% intervals as error bars), their histograms over runs when nothing varies,
-and message records by fate. Each figure is a PNG written without a timestamp and
-embedded as a base64 ``data:`` URI, so the report references nothing outside itself and
-the same dataset gives the same bytes; a function with nothing to draw returns "".
+* :func:`factor_figure`: the report's outcomes against one factor's groups
+  (:func:`analysis.report_factors.factor_groups`): categories as separate points, never
+  joined by a line; a grid's values and a drawn factor's bins (each of at least
+  ``MIN_BIN`` runs, labelled by its edges) as a trend; 95% intervals as error bars and
+  the run count of every group under the axis.
+* :func:`interaction_figure`: one outcome against one factor, a line (or, for
+  categories, a dodged set of points) per group of a second factor.
+* :func:`histograms` over runs when nothing varies, :func:`fates_figure` for messages.
+
+Legends sit outside the axes, so they never cover data. Each figure is a PNG written
+without a timestamp and embedded as a base64 ``data:`` URI, so the report references
+nothing outside itself and the same dataset gives the same bytes; a function with
+nothing to draw returns "".
 """
 
 from __future__ import annotations
@@ -19,49 +27,11 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 
-from analysis import metrics as M
-from analysis.report_html import is_percent
+from analysis.report_factors import OUTCOMES, Groups, group_outcomes
 
-__all__ = [
-    "COST_PANELS",
-    "DETECTION_PANELS",
-    "PROTOCOL_PANELS",
-    "Panel",
-    "against_params",
-    "fates_figure",
-    "histograms",
-    "is_numeric",
-]
+__all__ = ["factor_figure", "fates_figure", "histograms", "interaction_figure"]
 
-#: (column, low, high, axis label) of one plotted metric.
-Panel = tuple[str, str | None, str | None, str]
-
-DETECTION_PANELS: list[Panel] = [
-    ("detected_fraction", "detected_fraction_lo", "detected_fraction_hi",
-     "faults detected (%)"),
-    ("latency_median", "latency_median_lo", "latency_median_hi", "median detection latency (s)"),
-    ("latency_p90", "latency_p90_lo", "latency_p90_hi", "90th pct detection latency (s)"),
-    ("false_alarm_rate", "false_alarm_rate_lo", "false_alarm_rate_hi",
-     "false alarms per vehicle-hour"),
-]  # fmt: skip
-COST_PANELS: list[Panel] = [
-    ("cost_vs_no_help_mean", "cost_vs_no_help_lo", "cost_vs_no_help_hi",
-     "mean final cost vs no help (%)"),
-    ("regret_mean", "regret_lo", "regret_hi", "mean regret vs best configuration (%)"),
-    ("regret_max", None, None, "max regret (%)"),
-]  # fmt: skip
-PROTOCOL_PANELS: list[Panel] = [
-    ("success_rate", None, None, "episode success rate (%)"),
-    ("episodes_per_run", None, None, "help episodes per run"),
-    ("time_to_resolution_mean", None, None, "time to resolution (s)"),
-    ("messages_per_episode", None, None, "messages per episode"),
-]
-
-
-def is_numeric(runs: pd.DataFrame, p: str) -> bool:
-    """Whether parameter ``p`` has numbers (not booleans): a numeric axis, else categories."""
-    col = runs[p]
-    return pd.api.types.is_numeric_dtype(col) and not pd.api.types.is_bool_dtype(col)
+_WIDTH = 12.5  # inches at 90 dpi: 1,125 px, inside the page's 1,200 px body
 
 
 def _png(fig: plt.Figure) -> str:
@@ -73,65 +43,89 @@ def _png(fig: plt.Figure) -> str:
     return f'<img alt="figure" src="data:image/png;base64,{data}">'
 
 
-def against_params(
-    tables: dict[str, pd.DataFrame], specs: list[Panel], runs: pd.DataFrame, title: str
-) -> str:
-    """One row of panels per swept parameter, one column per metric (other parameters
-    pooled); error bars are 95% intervals, "n/a" marks a value with no data."""
-    specs = [s for s in specs if any(s[0] in t for t in tables.values())]
-    if not specs or not tables:
+def _set_x(ax: plt.Axes, g: Groups, n: np.ndarray | None = None) -> None:
+    """Tick labels: categories and bin edges as text, with each group's run count."""
+    ticks = np.arange(len(g.labels), dtype=float) if g.kind != "grid" else g.x
+    labels = list(g.labels)
+    if n is not None:
+        labels = [f"{lab}\nn={int(k)}" for lab, k in zip(labels, n, strict=True)]
+    ax.set_xticks(ticks, labels, fontsize=7, rotation=0 if len(labels) <= 5 else 30)
+    if g.kind != "grid":
+        ax.set_xlim(-0.5, len(labels) - 0.5)
+    ax.set_xlabel(g.factor + (" (bins of runs)" if g.kind == "binned" else ""))
+
+
+def _positions(g: Groups) -> np.ndarray:
+    return g.x if g.kind == "grid" else np.arange(len(g.labels), dtype=float)
+
+
+def _draw(ax: plt.Axes, x: np.ndarray, t: pd.DataFrame, key: str, joined: bool, **kw) -> None:
+    scale = 100.0 if key != "false_alarm_rate" else 1.0
+    y = t[key].to_numpy(float) * scale
+    if f"{key}_lo" in t:
+        lo = t[f"{key}_lo"].to_numpy(float) * scale
+        hi = t[f"{key}_hi"].to_numpy(float) * scale
+        err = np.nan_to_num(np.abs(np.vstack([y - lo, hi - y])))
+    else:
+        err = None
+    ax.errorbar(x, y, yerr=err, fmt="o-" if joined else "o", capsize=3, **kw)
+
+
+def factor_figure(per: pd.DataFrame, g: Groups, title: str) -> str:
+    """Every outcome with data against the groups of one factor (module docstring)."""
+    t = group_outcomes(per, g.codes, len(g.labels))
+    keys = [(k, lab) for k, lab, _ in OUTCOMES if k in t and t[k].notna().any()]
+    if not keys:
         return ""
-    params = list(tables)
-    fig, axes = plt.subplots(
-        len(params), len(specs), figsize=(3.7 * len(specs), 3.0 * len(params)),
-        squeeze=False, constrained_layout=True,
-    )  # fmt: skip
-    for r, p in enumerate(params):
-        t = tables[p]
-        numeric = is_numeric(runs, p)
-        x = t[p].to_numpy(float) if numeric else np.arange(len(t), dtype=float)
-        for c, spec in enumerate(specs):
-            _panel(axes[r][c], t, p, x, numeric, spec)
+    cols = min(4, len(keys))
+    rows = -(-len(keys) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(_WIDTH, 3.0 * rows), squeeze=False,
+                             constrained_layout=True)  # fmt: skip
+    x = _positions(g)
+    for ax, (key, label) in zip(axes.ravel(), keys, strict=False):
+        _draw(ax, x, t, key, joined=g.numeric, color="tab:blue")
+        _set_x(ax, g, t["n"].to_numpy())
+        ax.set_title(label, fontsize=9)
+        ax.margins(y=0.15)  # points at the top stay inside the frame
+        ax.grid(alpha=0.3)
+    for ax in axes.ravel()[len(keys) :]:
+        ax.set_axis_off()
     fig.suptitle(title)
     return _png(fig)
 
 
-def _panel(
-    ax: plt.Axes, t: pd.DataFrame, p: str, x: np.ndarray, numeric: bool, spec: Panel
-) -> None:
-    """One metric of table ``t`` against parameter ``p`` at positions ``x``."""
-    col, lo, hi, label = spec
-    if col not in t:
-        ax.set_axis_off()
-        return
-    scale = 100.0 if is_percent(col) else 1.0
-    y = t[col].to_numpy(float) * scale
-    if lo and lo in t and hi in t:
-        err = np.vstack([y - t[lo].to_numpy(float) * scale,
-                         t[hi].to_numpy(float) * scale - y])  # fmt: skip
-        ax.errorbar(x, y, yerr=np.nan_to_num(np.abs(err)), fmt="o-", capsize=3,
-                    label="estimate, 95% interval")  # fmt: skip
-        ax.legend(fontsize=7)
-    else:
-        ax.plot(x, y, "o-")
-    for xv in x[~np.isfinite(y)]:
-        ax.annotate("n/a", (xv, 0), xycoords=("data", "axes fraction"),
-                    xytext=(0, 4), textcoords="offset points", ha="center",
-                    fontsize=8, color="tab:red")  # fmt: skip
-    if numeric:
-        ax.set_xticks(x)
-        ax.tick_params(axis="x", labelsize=7)
-        span = float(np.ptp(x)) if len(x) else 0.0
-        pad = 0.08 * span if span > 0 else 0.5  # the same x range in every panel
-        ax.set_xlim(float(np.min(x)) - pad, float(np.max(x)) + pad)
-    else:
-        ax.set_xticks(x, [str(v)[:14] for v in t[p]], rotation=30, fontsize=7)
-        ax.set_xlim(-0.5, len(x) - 0.5)
-    ylo, yhi = ax.get_ylim()
-    ax.set_ylim(min(ylo, 0.0), max(yhi, 0.0))  # zero in view: no exaggerated slopes
-    ax.set_xlabel(p)
+def interaction_figure(
+    per: pd.DataFrame, x_groups: Groups, line_groups: Groups, key: str, label: str, title: str
+) -> str:
+    """``key`` against ``x_groups``, one series per group of ``line_groups`` (dodged
+    sideways so their error bars do not overlap), legend beside the axes."""
+    fig, ax = plt.subplots(figsize=(9.5, 4.2), constrained_layout=True)
+    x = _positions(x_groups)
+    span = float(np.ptp(x)) if len(x) > 1 else 1.0
+    k = len(line_groups.labels)
+    drawn = False
+    for i, name in enumerate(line_groups.labels):
+        mask = line_groups.codes == i
+        t = group_outcomes(per[mask], x_groups.codes[mask], len(x_groups.labels))
+        if not t[key].notna().any():
+            continue
+        dodge = (i - (k - 1) / 2) * 0.02 * span * (4 if x_groups.kind != "grid" else 1)
+        _draw(
+            ax, x + dodge, t, key, joined=x_groups.numeric, label=f"{line_groups.factor} = {name}"
+        )
+        drawn = True
+    if not drawn:
+        plt.close(fig)
+        return ""
+    _set_x(ax, x_groups)
+    if key == "cost_change":
+        ax.axhline(0.0, color="0.3", lw=0.8, ls=":")
     ax.set_ylabel(label)
+    ax.margins(y=0.15)
     ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
+    ax.set_title(title, fontsize=10)
+    return _png(fig)
 
 
 def histograms(series: list[tuple[np.ndarray, str]], title: str) -> str:
@@ -151,23 +145,22 @@ def histograms(series: list[tuple[np.ndarray, str]], title: str) -> str:
     return _png(fig)
 
 
-def fates_figure(runs: pd.DataFrame, params: list[str]) -> str:
-    """Message records stacked by fate against the first parameter (none: "")."""
-    if not params:
+def fates_figure(wide: pd.DataFrame, factor: str) -> str:
+    """Message records by fate (columns of ``wide``), as a share of each group's records
+    (rows, labelled by the index), horizontal bars so that long labels stay readable."""
+    if not len(wide) or wide.to_numpy(float).sum() == 0:
         return ""
-    p = params[0]
-    t = M.network_metrics(runs, [p])
-    if not len(t) or t["messages"].sum() == 0:
-        return ""
-    wide = t.pivot_table(index=p, columns="fate", values="messages", aggfunc="sum").fillna(0)
-    wide = wide.loc[:, wide.sum(axis=0) > 0]
-    fig, ax = plt.subplots(figsize=(6.5, 3.4), constrained_layout=True)
-    bottom = np.zeros(len(wide))
-    for fate in wide.columns:
-        ax.bar([str(v) for v in wide.index], wide[fate], bottom=bottom, label=fate)
-        bottom += wide[fate].to_numpy()
-    ax.set_xlabel(p)
-    ax.set_ylabel("message records")
-    ax.legend(fontsize=7)
-    ax.set_title("messages by fate")
+    share = wide.div(wide.sum(axis=1).replace(0, np.nan), axis=0).fillna(0.0) * 100.0
+    fig, ax = plt.subplots(figsize=(9.5, 0.5 * len(share) + 1.6), constrained_layout=True)
+    left = np.zeros(len(share))
+    names = [str(i) for i in share.index]
+    for fate in share.columns:
+        ax.barh(names, share[fate], left=left, label=str(fate))
+        left += share[fate].to_numpy()
+    ax.set_xlim(0, 100)
+    ax.set_xlabel("share of message records (%)")
+    ax.set_ylabel(factor)
+    ax.invert_yaxis()
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
+    ax.set_title(f"messages by fate, by {factor}", fontsize=10)
     return _png(fig)

@@ -1,8 +1,11 @@
 """The HTML of the report (:mod:`analysis.report`): the page, its tables and notes.
 
 Tables stay narrow and readable: a value and its 95% interval columns (``x``, ``x_lo``,
-``x_hi``) are merged into one ``x [95%]`` text column, ratios are shown in percent and
-named ``x (%)``, and at most ``max_rows`` rows are shown. The CSS is inline, so the page
+``x_hi``) are merged into one ``x [95%]`` text column (no interval where there is none,
+e.g. one sample), ratios are shown in percent and named ``x (%)``, and at most
+``max_rows`` rows are shown. Every table sits in its own horizontally scrolling box and
+every figure has its definition beside it (:func:`figure`), so the page reads at 1,280 px
+without a horizontal page scroll (docs/report.md). The CSS is inline, so the page
 references nothing outside itself (the figures are embedded by
 :mod:`analysis.report_figures`).
 """
@@ -14,16 +17,33 @@ from pathlib import Path
 
 import pandas as pd
 
-__all__ = ["document", "is_percent", "metric_text", "note", "table"]
+__all__ = [
+    "answer",
+    "document",
+    "figure",
+    "is_percent",
+    "metric_text",
+    "note",
+    "raw_table",
+    "table",
+]
 
 _CSS = """
-body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222}
-h1{font-size:1.6em}h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:2em}
-table{border-collapse:collapse;font-size:.85em;margin:.6em 0}
-td,th{border:1px solid #ccc;padding:.25em .5em;text-align:right}
+*{box-sizing:border-box}
+body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em;color:#222;
+line-height:1.4}
+h1{font-size:1.6em;overflow-wrap:anywhere}
+h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:2em}
+.scroll{max-width:100%;overflow-x:auto;margin:.6em 0}
+table{border-collapse:collapse;font-size:.85em}
+td,th{border:1px solid #ccc;padding:.25em .5em;text-align:right;vertical-align:top}
 th{background:#f0f0f0}td:first-child,th:first-child{text-align:left}
-code{background:#f4f4f4;padding:0 .2em}.note{color:#777;font-style:italic}
-img{max-width:100%;display:block;margin:.5em 0}
+td code{white-space:nowrap}
+code{background:#f4f4f4;padding:0 .2em;overflow-wrap:anywhere}
+.note{color:#666;font-style:italic}
+.answer{background:#f6f8fb;border-left:4px solid #4a78b5;padding:.4em .8em;margin:.8em 0}
+figure{margin:1em 0}figcaption{color:#444;font-size:.9em;max-width:60em}
+img{max-width:100%;height:auto;display:block;margin:.5em 0}
 """
 #: Ratios shown in percent, in the report's tables and figures.
 _PERCENT_PREFIXES = ("cost_vs_no_help", "regret", "improved_fraction", "worsened_fraction",
@@ -56,9 +76,30 @@ def table(df: pd.DataFrame, max_rows: int = 60) -> str:
             shown[c] = (shown[c] * 100.0).round(6)
             shown = shown.rename(columns={c: f"{c} (%)"})
     out = shown.to_html(index=False, border=0, na_rep="–", float_format=lambda x: f"{x:.4g}")
+    out = f'<div class="scroll">{out}</div>'
     if len(df) > max_rows:
         out += f'<p class="note">{len(df) - max_rows} more rows not shown</p>'
     return out
+
+
+def raw_table(header: list[str], rows: list[list[str]]) -> str:
+    """A table of cells that are already HTML (callers escape), in its scrolling box."""
+    head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
+    return f'<div class="scroll"><table><tr>{head}</tr>{body}</table></div>'
+
+
+def figure(img: str, caption: str) -> str:
+    """A figure (an ``<img>`` element) with its definition as caption (escaped); "" if
+    there is no image."""
+    if not img:
+        return ""
+    return f"<figure>{img}<figcaption>{html.escape(caption)}</figcaption></figure>"
+
+
+def answer(text_html: str) -> str:
+    """A highlighted one-paragraph answer to a headline question (already HTML)."""
+    return f'<p class="answer">{text_html}</p>'
 
 
 def _with_intervals(df: pd.DataFrame) -> pd.DataFrame:
@@ -72,15 +113,20 @@ def _with_intervals(df: pd.DataFrame) -> pd.DataFrame:
             continue
         k = 100.0 if is_percent(str(c)) else 1.0
         text = [
-            "–"
-            if pd.isna(v)
-            else f"{v * k:.4g}" + ("" if pd.isna(a) else f" [{a * k:.3g}, {b * k:.3g}]")
+            "–" if pd.isna(v) else f"{v * k:.4g}" + ("" if _no_interval(v, a, b)
+                                                     else f" [{a * k:.3g}, {b * k:.3g}]")
             for v, a, b in zip(df[c], df[lo], df[hi], strict=True)
-        ]
+        ]  # fmt: skip
         name = f"{c} (%) [95%]" if k != 1.0 else f"{c} [95%]"
         out[c] = text
         out = out.drop(columns=[lo, hi]).rename(columns={c: name})
     return out
+
+
+def _no_interval(v: float, lo: float, hi: float) -> bool:
+    """An interval not worth printing: missing, or of zero width around the value (one
+    sample: "351.4 [351.4, 351.4]" says nothing)."""
+    return bool(pd.isna(lo) or pd.isna(hi) or (lo == hi == v))
 
 
 def note(text: str) -> str:
@@ -102,6 +148,6 @@ def metric_text(row: pd.Series, col: str, unit: str = "") -> str | None:
         return f"{round(v * k, r) + 0.0:.4g}"
 
     text = num(row[col])
-    if lo is not None and hi is not None and not (pd.isna(lo) or pd.isna(hi)):
+    if lo is not None and hi is not None and not _no_interval(row[col], lo, hi):
         text += f" [{num(lo)}, {num(hi)}]"
     return f"{text} {unit}".strip()

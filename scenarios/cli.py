@@ -360,7 +360,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     if not (src / "runs").is_dir():
         raise BadInput(f"DIR {str(src)!r}: not a dataset (no runs/ directory)")
     out = Path(args.out) if args.out else src / "report.html"
-    path = write_report(src, out)
+    path = write_report(src, out, progress=not args.no_progress)
     print(f"report written to {path}")
     return EXIT_OK
 
@@ -708,6 +708,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     rep.add_argument("dir", help="a dataset directory (a sweep or a 'desim run' output)")
     rep.add_argument("--out", metavar="FILE", help="HTML file to write (default DIR/report.html)")
+    rep.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     rep.set_defaults(fn=cmd_report)
 
     d = command(

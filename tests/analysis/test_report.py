@@ -25,6 +25,11 @@ _PROTOCOL_PREFIXES = (
 )
 SECTIONS = (
     "Summary",
+    "At a glance",
+    "Does help pay?",
+    "Are faults detected",
+    "Which properties were violated",
+    "Effect of each factor",
     "Fault detection",
     "Coverage cost",
     "Help protocol",
@@ -52,7 +57,14 @@ def test_report_on_a_small_sweep(small_dataset: Path, tmp_path: Path) -> None:
     for title in SECTIONS:
         assert title in text, title
     assert "sensing.noise_sigma" in text  # the swept parameter is named and plotted
-    assert text.count("<img") >= 2  # detection and cost against the parameter
+    assert text.count("<img") >= 1  # the outcomes against the parameter
+    assert "nan" not in re.sub(r'src="[^"]*"', "", text)  # no raw NaN anywhere
+    # The headline numbers reconcile: injected = detected + missed + not judged.
+    m = re.search(r"Of (\d+) injected blockages, <b>(\d+) were detected</b>.*?"
+                  r"<b>(\d+) missed</b>; (\d+) not judged", text)  # fmt: skip
+    assert m is not None
+    inj, det, missed, unjudged = map(int, m.groups())
+    assert inj == det + missed + unjudged
     for rid in range(4):
         assert f"desim replay {small_dataset} {rid}" in text
     assert "4 runs (ok: 4)" in text
@@ -62,9 +74,10 @@ def test_report_on_a_small_sweep(small_dataset: Path, tmp_path: Path) -> None:
     assert ("episodes_started" in text) == ("episodes_started" in cols)
     has_violations = any(c.startswith("violations_") for c in cols)
     assert ("no violations_&lt;property&gt; columns" in text) == (not has_violations)
-    # The summary's mean final cost is the runs table's, to 4 significant digits.
+    # The cost table's mean final cost per noise level is the runs table's (4 digits).
     runs = pd.concat(pd.read_parquet(f) for f in sorted((small_dataset / "runs").glob("*")))
-    assert f"mean final cost J</td>\n      <td>{runs['final_cost'].mean():.4g}<" in text
+    for mean in runs.groupby("sensing.noise_sigma")["final_cost"].mean():
+        assert f"<td>{mean:.4g}</td>" in text
     # Nothing depends on the clock or on the output name: the same bytes again.
     again = write_report(small_dataset, tmp_path / "again.html").read_bytes()
     assert again == out.read_bytes()
