@@ -14,7 +14,7 @@ from collections.abc import Callable
 import numpy as np
 from scipy import stats
 
-__all__ = ["binomial_ci", "bootstrap_ci", "poisson_ci"]
+__all__ = ["binomial_ci", "bootstrap_ci", "poisson_ci", "quantile_ci"]
 
 _BOOT_CHUNK = 2_000_000  # resampled values held in memory at once
 
@@ -60,6 +60,24 @@ def bootstrap_ci(
     a = (1 - confidence) / 2
     lo, hi = np.quantile(boot, [a, 1 - a])
     return est, float(lo), float(hi)
+
+
+def quantile_ci(values: np.ndarray, q: float, confidence: float) -> tuple[float, float, float]:
+    """Point estimate and distribution-free interval of the ``q`` quantile: the order
+    statistics whose ranks bound a Binomial(n, q) count at the given confidence. Exact
+    for continuous data and cheap for large samples, where a bootstrap of a quantile
+    costs B sorts of the whole sample."""
+    x = np.sort(np.asarray(values, dtype=float).ravel())
+    n = len(x)
+    if n == 0:
+        return math.nan, math.nan, math.nan
+    est = float(np.quantile(x, q))
+    if n == 1:
+        return est, est, est
+    a = (1 - confidence) / 2
+    lo = int(stats.binom.ppf(a, n, q))
+    hi = int(stats.binom.ppf(1 - a, n, q))
+    return est, float(x[max(lo - 1, 0)]), float(x[min(hi, n - 1)])
 
 
 def poisson_ci(count: float, exposure: float, confidence: float) -> tuple[float, float]:

@@ -6,7 +6,8 @@ Every function takes the `runs` table (docs/reading.md 5) and ``by``, a list of 
 ``error`` have no outcome figures and are left out (:func:`analysis.report` lists them).
 
 * :func:`detection_metrics`: sign-test detection latency (seed Section V) median and
-  90th percentile with percentile-bootstrap confidence intervals, never-detected and
+  90th percentile with percentile-bootstrap confidence intervals (distribution-free
+  order-statistic ones from 1,000 latencies on), never-detected and
   missed faults, false alarms per vehicle-hour with an exact Poisson interval (the
   intervals are :mod:`analysis.intervals`).
 * :func:`run_costs` / :func:`cost_metrics`: final cost J (eq. 2) against the no-help
@@ -29,7 +30,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 import pandas as pd
 
-from analysis.intervals import binomial_ci, bootstrap_ci, poisson_ci
+from analysis.intervals import binomial_ci, bootstrap_ci, poisson_ci, quantile_ci
 from desim.network import FATES
 
 __all__ = [
@@ -53,6 +54,11 @@ PROTOCOL_COLUMNS = (
     "time_to_resolution_mean",
     "messages_per_episode",
 )
+
+
+#: From this many latencies on, quantile intervals are order-statistic ones (exact and
+#: cheap: a bootstrap sorts the whole sample once per resample).
+_ORDER_STATISTICS = 1000
 
 
 def _check_by(runs: pd.DataFrame, by: Sequence[str] | str | None) -> list[str]:
@@ -143,9 +149,12 @@ def detection_metrics(
             row |= {"detected_fraction": len(fin) / len(lat) if len(lat) else math.nan,
                     "detected_fraction_lo": lo, "detected_fraction_hi": hi}  # fmt: skip
             for name, q in (("median", 0.5), ("p90", 0.9)):
-                est, lo, hi = bootstrap_ci(
-                    fin, _quantile(q), rng, confidence=confidence, n_resamples=n_resamples
-                )
+                if len(fin) >= _ORDER_STATISTICS:
+                    est, lo, hi = quantile_ci(fin, q, confidence)
+                else:
+                    est, lo, hi = bootstrap_ci(
+                        fin, _quantile(q), rng, confidence=confidence, n_resamples=n_resamples
+                    )
                 row |= {f"latency_{name}": est, f"latency_{name}_lo": lo,
                         f"latency_{name}_hi": hi}  # fmt: skip
         if "missed_detections" in g:

@@ -39,7 +39,7 @@ __all__ = ["write_report"]
 
 _WORST = 10
 #: Runs whose best reachable configuration is solved (a uniform sample of larger sweeps).
-MAX_REGRET_RUNS = 200
+MAX_REGRET_RUNS = 100
 _GROUP = "group"  # the column holding a factor's group label in the detail tables
 
 

@@ -60,14 +60,17 @@ def effects_section(runs: pd.DataFrame, per: pd.DataFrame, groups: list[F.Groups
     etas = {k: F.influence(per, groups, k) for k in ("cost_change", "violating", "detected")}
     for g in groups:
         rows.append({"factor": g.factor, "kind": g.kind, "groups": len(g.labels),
-                     **{f"η² {k}": etas[k][g.factor] for k in etas}})  # fmt: skip
+                     **{f"η² {k}": etas[k][g.factor] for k in etas},
+                     "η² by chance": (len(g.labels) - 1) / max(1, len(per) - 1)})  # fmt: skip
     ranking = pd.DataFrame(rows).dropna(axis=1, how="all")
     parts.append(table(ranking))
     parts.append(note(
         "η²: the share of the variance over runs of an outcome (cost_change: final cost "
         "vs no help; violating: 1 if the run violated a property; detected: blockages "
         "detected in the run) explained by the factor's groups alone. Factors are listed "
-        "from the most influential (on the first outcome with data)."
+        "from the most influential (on the first outcome with data). η² by chance: what "
+        "groups of a factor with no effect explain on average, (groups − 1) / (runs − 1); "
+        "a factor near it has no visible effect."
     ))  # fmt: skip
     for g in groups[:_MAX_FIGURES]:
         parts.append(f"<h3>{html.escape(g.factor)}</h3>")
@@ -84,11 +87,12 @@ def effects_section(runs: pd.DataFrame, per: pd.DataFrame, groups: list[F.Groups
     return parts
 
 
-def _regroup(runs: pd.DataFrame, per: pd.DataFrame, g: F.Groups, other: F.Groups) -> F.Groups:
-    """A drawn factor re-binned so that a cell of the cross holds about MIN_BIN runs."""
+def _regroup(runs: pd.DataFrame, per: pd.DataFrame, g: F.Groups, others: int, most: int):
+    """A drawn factor re-binned into at most ``most`` bins, so that a cell of the cross
+    with ``others`` groups of the other factor holds about MIN_BIN runs."""
     if g.kind != "binned":
         return g
-    bins = max(2, len(per) // (F.MIN_BIN * len(other.labels)))
+    bins = min(most, max(2, len(per) // (F.MIN_BIN * others)))
     return F.factor_groups(runs.loc[per.index, g.factor], max_bins=bins) or g
 
 
@@ -98,8 +102,8 @@ def _interaction(runs: pd.DataFrame, per: pd.DataFrame, a: F.Groups, b: F.Groups
     lines, x = (a, b) if (a.kind == "categorical") >= (b.kind == "categorical") else (b, a)
     if lines.kind == x.kind and len(lines.labels) > len(x.labels):
         lines, x = x, lines
-    x = _regroup(runs, per, x, lines)
-    lines = _regroup(runs, per, lines, x)
+    lines = _regroup(runs, per, lines, 2, 3)  # a few lines a reader can tell apart
+    x = _regroup(runs, per, x, len(lines.labels), F.MAX_BINS)
     key, label = _outcome(per)
     parts = [f"<h3>Interaction: {html.escape(x.factor)} × {html.escape(lines.factor)}</h3>"]
     metric = key if key != "detected" else "detected_fraction"

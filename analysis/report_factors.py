@@ -44,7 +44,7 @@ __all__ = [
 #: Fewest runs in a bin of a drawn continuous factor.
 MIN_BIN = 30
 #: Most bins of a drawn factor (so that a bin's interval stays narrow on large sweeps).
-MAX_BINS = 8
+MAX_BINS = 6
 #: A numeric factor with at most this many distinct values is a grid, kept as is.
 MAX_GRID = 12
 
@@ -159,7 +159,7 @@ def factor_groups(values: pd.Series, max_bins: int = MAX_BINS) -> Groups | None:
     edges = np.unique(np.quantile(v[fin], np.linspace(0, 1, n_bins + 1)))
     codes = np.where(fin, np.clip(np.searchsorted(edges, v, side="right") - 1, 0,
                                   len(edges) - 2), -1)  # fmt: skip
-    labels = [f"{a:.3g}–{b:.3g}" for a, b in itertools.pairwise(edges)]
+    labels = [f"{a:.2g}–{b:.2g}" for a, b in itertools.pairwise(edges)]
     x = np.array([np.median(v[codes == k]) if (codes == k).any() else np.nan
                   for k in range(len(labels))])  # fmt: skip
     return Groups(name, "binned", codes, labels, x, edges)

@@ -43,16 +43,18 @@ def _png(fig: plt.Figure) -> str:
     return f'<img alt="figure" src="data:image/png;base64,{data}">'
 
 
-def _set_x(ax: plt.Axes, g: Groups, n: np.ndarray | None = None) -> None:
-    """Tick labels: categories and bin edges as text, with each group's run count."""
+def _set_x(ax: plt.Axes, g: Groups, n: np.ndarray | None = None, label: bool = True) -> None:
+    """Tick labels: categories and bin edges as text (a bin's two edges on two lines, so
+    that neighbours never overlap), with each group's run count."""
     ticks = np.arange(len(g.labels), dtype=float) if g.kind != "grid" else g.x
-    labels = list(g.labels)
+    labels = [lab.replace("–", "–\n") for lab in g.labels]
     if n is not None:
         labels = [f"{lab}\nn={int(k)}" for lab, k in zip(labels, n, strict=True)]
-    ax.set_xticks(ticks, labels, fontsize=7, rotation=0 if len(labels) <= 5 else 30)
+    ax.set_xticks(ticks, labels, fontsize=6.5)
     if g.kind != "grid":
         ax.set_xlim(-0.5, len(labels) - 0.5)
-    ax.set_xlabel(g.factor + (" (bins of runs)" if g.kind == "binned" else ""))
+    if label:
+        ax.set_xlabel(g.factor + (" (bins of runs)" if g.kind == "binned" else ""), fontsize=8)
 
 
 def _positions(g: Groups) -> np.ndarray:
@@ -77,20 +79,25 @@ def factor_figure(per: pd.DataFrame, g: Groups, title: str) -> str:
     keys = [(k, lab) for k, lab, _ in OUTCOMES if k in t and t[k].notna().any()]
     if not keys:
         return ""
-    cols = min(4, len(keys))
+    cols = min(3, len(keys))
     rows = -(-len(keys) // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(_WIDTH, 3.0 * rows), squeeze=False,
-                             constrained_layout=True)  # fmt: skip
+    # Fixed margins, not constrained layout: that costs more than drawing (cProfile of a
+    # 10,000-run report), and the panels' labels are of known size.
+    fig, axes = plt.subplots(rows, cols, figsize=(_WIDTH, 3.1 * rows), squeeze=False)
+    fig.subplots_adjust(left=0.05, right=0.99, top=1 - 0.75 / (3.1 * rows),
+                        bottom=0.55 / (3.1 * rows), hspace=0.55, wspace=0.18)  # fmt: skip
     x = _positions(g)
     for ax, (key, label) in zip(axes.ravel(), keys, strict=False):
         _draw(ax, x, t, key, joined=g.numeric, color="tab:blue")
-        _set_x(ax, g, t["n"].to_numpy())
+        _set_x(ax, g, t["n"].to_numpy(), label=False)
         ax.set_title(label, fontsize=9)
         ax.margins(y=0.15)  # points at the top stay inside the frame
         ax.grid(alpha=0.3)
     for ax in axes.ravel()[len(keys) :]:
         ax.set_axis_off()
-    fig.suptitle(title)
+    kind = {"binned": "bins of runs, edges under each point", "grid": "grid values",
+            "categorical": "categories"}[g.kind]  # fmt: skip
+    fig.suptitle(f"{title} ({kind})")
     return _png(fig)
 
 
@@ -109,7 +116,9 @@ def interaction_figure(
         t = group_outcomes(per[mask], x_groups.codes[mask], len(x_groups.labels))
         if not t[key].notna().any():
             continue
-        dodge = (i - (k - 1) / 2) * 0.02 * span * (4 if x_groups.kind != "grid" else 1)
+        # within a slot: a fraction of the grid's span, or of one category's width
+        width = 0.05 * span if x_groups.kind == "grid" else 0.5
+        dodge = (i - (k - 1) / 2) * width / max(k - 1, 1)
         _draw(
             ax, x + dodge, t, key, joined=x_groups.numeric, label=f"{line_groups.factor} = {name}"
         )

@@ -59,3 +59,18 @@ def test_exact_intervals_closed_forms_and_empty_cases() -> None:
     lo, hi = binomial_ci(0, 3, 0.95)
     assert lo == 0.0 and hi == pytest.approx(1 - 0.025 ** (1 / 3), rel=1e-9)
     assert all(math.isnan(v) for v in binomial_ci(0, 0, 0.95))
+
+
+def test_order_statistic_quantile_interval_covers_and_is_narrow() -> None:
+    from analysis.intervals import quantile_ci
+
+    rng = np.random.default_rng(0)
+    hits = 0
+    for _ in range(200):
+        x = rng.normal(size=2000)
+        est, lo, hi = quantile_ci(x, 0.5, 0.95)
+        assert lo <= est <= hi and hi - lo < 0.2
+        hits += lo <= 0.0 <= hi
+    assert 180 <= hits <= 200  # about 95% coverage
+    assert quantile_ci(np.array([3.0]), 0.5, 0.95) == (3.0, 3.0, 3.0)
+    assert all(np.isnan(quantile_ci(np.zeros(0), 0.5, 0.95)))
