@@ -38,7 +38,6 @@ h2{border-bottom:1px solid #ccc;padding-bottom:.2em;margin-top:2em}
 table{border-collapse:collapse;font-size:.85em}
 td,th{border:1px solid #ccc;padding:.25em .5em;text-align:right;vertical-align:top}
 th{background:#f0f0f0}td:first-child,th:first-child{text-align:left}
-td code{white-space:nowrap}
 code{background:#f4f4f4;padding:0 .2em;overflow-wrap:anywhere}
 .note{color:#666;font-style:italic}
 .answer{background:#f6f8fb;border-left:4px solid #4a78b5;padding:.4em .8em;margin:.8em 0}
