@@ -9,7 +9,9 @@ ring while an injected fault is in force (from the events, when given), and the
 messages of the `messages` table in flight during the frame's interval, ``[t_send,
 t_deliver]`` (a dropped message is drawn at its send instant only) as arrows from sender
 to receiver, coloured by kind (and bent by kind, so that messages between the same two
-vehicles stay apart), dashed when the message was not delivered.
+vehicles stay apart), dashed when the message was not delivered. A property violated
+by the invariant monitor (a ``violation`` event) is marked from its instant on: a
+magenta square on the vehicle with the property's name, and the title counts them.
 """
 
 from __future__ import annotations
@@ -35,11 +37,14 @@ if TYPE_CHECKING:
 
 __all__ = ["animate_run", "frame_times"]
 
+#: Every message kind of protocol/messages.py, each its own hue (told apart from the
+#: others and from the grey cells, also after the GIF's palette); unknown kinds are black.
 _KIND_COLOURS = {
     "Request": "tab:red",
-    "Response": "tab:orange",
+    "Response": "tab:olive",
     "Offer": "tab:purple",
     "Accept": "tab:green",
+    "Confirm": "tab:blue",
     "Decline": "tab:brown",
     "Beacon": "0.75",
 }
@@ -143,6 +148,7 @@ class _Frames:
     n: int
     msgs: pd.DataFrame
     faulty: np.ndarray  # (n, frames) an injected fault in force
+    violations: pd.DataFrame  # t, vehicle, trigger (the property) of violation events
 
 
 def _frames(
@@ -157,12 +163,14 @@ def _frames(
     by_t = {float(t): g for t, g in ts.groupby("t")}
     n = int(ts["vehicle"].max()) + 1
     faulty = np.zeros((n, len(times)), dtype=bool)
+    violations = pd.DataFrame(columns=["t", "vehicle", "trigger"])
     if events is not None and len(events):
         for v in range(n):
             faulty[v] = controller_state(events, v, times) == 0.0
+        violations = events.loc[events["kind"] == "violation", ["t", "vehicle", "trigger"]]
     return _Frames(
         name=scenario.name, region=scenario.region.array(), times=times, ts=ts, by_t=by_t,
-        all_t=np.array(sorted(by_t)), n=n, msgs=msgs, faulty=faulty,
+        all_t=np.array(sorted(by_t)), n=n, msgs=msgs, faulty=faulty, violations=violations,
     )  # fmt: skip
 
 
@@ -171,22 +179,26 @@ def _figure(scenario: Scenario, show_beacons: bool) -> tuple[plt.Figure, plt.Axe
     # Static layers are drawn once and each frame only swaps its own artists; fixed
     # margins instead of a layout engine: re-running constrained layout every frame
     # tripled the drawing time (measured).
-    fig, ax = plt.subplots(figsize=(6.4, 6.4))
-    fig.subplots_adjust(left=0.11, right=0.97, bottom=0.09, top=0.93)
+    fig, ax = plt.subplots(figsize=(8.4, 6.4))
+    fig.subplots_adjust(left=0.085, right=0.76, bottom=0.09, top=0.91)
     draw_region(ax, scenario)
     ax.set_xlabel("x (region units)")
     ax.set_ylabel("y (region units)")
     handles = [
-        Line2D([], [], color=c, lw=1.4, label=kind)
+        Line2D([], [], color=c, lw=3, label=kind)
         for kind, c in _KIND_COLOURS.items()
         if show_beacons or kind != "Beacon"
     ]
-    handles += [Line2D([], [], color="k", ls="--", lw=1.4, label="not delivered"),
+    handles += [Line2D([], [], color="0.4", ls="--", lw=1.4, label="not delivered"),
                 Line2D([], [], marker="*", color="w", mfc="0.5", mec="k", ms=11,
                        label="goal (centroid)"),
                 Line2D([], [], marker="o", color="w", mfc="none", mec="tab:red", ms=11, mew=2,
-                       label="fault injected")]  # fmt: skip
-    ax.legend(handles=handles, loc="upper right", fontsize=7, framealpha=0.8)
+                       label="fault injected"),
+                Line2D([], [], marker="s", color="w", mfc="none", mec="magenta", ms=13, mew=2.5,
+                       label="property violated")]  # fmt: skip
+    # Beside the region, not over it: the legend never hides a vehicle or a message.
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=7,
+              borderaxespad=0)  # fmt: skip
     return fig, ax
 
 
@@ -201,8 +213,28 @@ def _draw_frame(ax: plt.Axes, fr: _Frames, k: int) -> list:
     artists += _draw_vehicles(ax, fr, k, now, pos, states)
     t0 = float(fr.times[k - 1]) if k else -np.inf
     artists += _draw_messages(ax, _in_window(fr.msgs, t0, t), pos, fr.n)
+    vio = fr.violations[fr.violations["t"] <= t]
+    artists += _draw_violations(ax, vio, pos, fr.n)
     cost = float(now["cost"].iloc[0]) if "cost" in now else float("nan")
-    ax.set_title(f"{fr.name}   t = {t:6.2f} s   J = {cost:.5f}")
+    title = f"{fr.name}   t = {t:6.2f} s   J = {cost:.5f}"
+    if len(vio):
+        title += f"\n{len(vio)} violation(s), last: {vio['trigger'].iloc[-1]}"
+    ax.set_title(title, fontsize=10, color="magenta" if len(vio) else "black")
+    return artists
+
+
+def _draw_violations(ax: plt.Axes, vio: pd.DataFrame, pos: np.ndarray, n: int) -> list:
+    """A magenta square and the property's name on each vehicle that violated one so far
+    (a property with no vehicle, e.g. one about the fleet, is in the title only)."""
+    artists: list = []
+    for v, g in vio.groupby("vehicle"):
+        if pd.isna(v) or not 0 <= int(v) < n:
+            continue
+        x, y = pos[int(v)]
+        artists.extend(ax.plot(x, y, "s", mfc="none", mec="magenta", ms=19, mew=2.5))
+        names = ", ".join(sorted({str(p) for p in g["trigger"]}))
+        artists.append(ax.annotate(names, (x, y), xytext=(6, -14), textcoords="offset points",
+                                   fontsize=7, color="magenta", weight="bold"))  # fmt: skip
     return artists
 
 
@@ -212,7 +244,7 @@ def _draw_cells(ax: plt.Axes, pos: np.ndarray, alive: np.ndarray, region: np.nda
     for cell in voronoi_cells(pos, region, np.flatnonzero(alive)):
         if len(cell):
             c = np.vstack([cell, cell[:1]])
-            artists.extend(ax.plot(c[:, 0], c[:, 1], color="tab:blue", lw=0.7, alpha=0.6))
+            artists.extend(ax.plot(c[:, 0], c[:, 1], color="0.45", lw=0.7, alpha=0.7))
     return artists
 
 
@@ -257,7 +289,7 @@ def _draw_messages(ax: plt.Axes, msgs: pd.DataFrame, pos: np.ndarray, n: int) ->
         artists.append(ax.annotate(
             "", xy=pos[d], xytext=pos[s],
             arrowprops={"arrowstyle": "->", "color": _KIND_COLOURS.get(str(m.kind), "k"),
-                        "lw": 1.4, "ls": "-" if delivered else "--", "alpha": 0.85,
+                        "lw": 2.0, "ls": "-" if delivered else "--", "alpha": 0.9,
                         # bent by kind so a Request and its Response/Decline between
                         # the same two vehicles stay apart
                         "connectionstyle": f"arc3,rad={_bend(str(m.kind))}"},

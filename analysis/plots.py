@@ -4,7 +4,8 @@ One PNG in the style of the seed's Figures 1, 3, 4 and 5: the region with densit
 shading, static obstacles, the final Voronoi cells, each vehicle's trajectory (initial
 position hollow, final filled, centroid as a star); the total coverage cost over time
 (Figure 5(d)); and, when the detector ran, each vehicle's sign-test p-value with the α
-threshold and the controller state as a dashed line (Figure 4).
+threshold (Figure 4), and on an axis of its own the controller state; the title names
+what is shown and the properties the run violated, marked on the cost's time axis.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ from desim.geometry import voronoi_cells
 if TYPE_CHECKING:
     from desim.scenario import Scenario
 
-__all__ = ["controller_state", "draw_region", "plot_run"]
+__all__ = ["controller_state", "draw_region", "plot_run", "run_title"]
 
 
 def controller_state(events: pd.DataFrame, vehicle: int, times: np.ndarray) -> np.ndarray:
@@ -62,12 +63,41 @@ def draw_region(ax, scenario: Scenario) -> None:
     ax.set_aspect("equal")
 
 
-def plot_run(scenario: Scenario, tables: dict[str, pd.DataFrame], path: str | Path) -> Path:
-    """Draw one run (tables as returned by ``RunResult.tables()``) to a PNG at ``path``."""
+def _violations(events: pd.DataFrame) -> pd.DataFrame:
+    """The run's ``violation`` events (t, vehicle, property in ``trigger``)."""
+    if not len(events) or "kind" not in events:
+        return events.iloc[:0]
+    return events[events["kind"] == "violation"]
+
+
+def run_title(scenario: Scenario, events: pd.DataFrame, what: str | None = None) -> str:
+    """What a single-run figure shows: ``what`` (e.g. "sweep corridor-swarm, run 12"; by
+    default the scenario's name) and the properties the run violated, if any."""
+    head = what or f"scenario {scenario.name}"
+    vio = _violations(events)
+    if not len(vio):
+        return head
+    props = sorted({str(p) for p in vio["trigger"].dropna()})
+    return f"{head}: VIOLATES {', '.join(props)} (first at t = {float(vio['t'].min()):.2f} s)"
+
+
+def plot_run(
+    scenario: Scenario,
+    tables: dict[str, pd.DataFrame],
+    path: str | Path,
+    title: str | None = None,
+) -> Path:
+    """Draw one run (tables as returned by ``RunResult.tables()``) to a PNG at ``path``.
+
+    ``title`` names what is shown (``desim replay``: the sweep and run id); the
+    properties the run violated are appended (:func:`run_title`). The sign test's
+    p-value and the controller state (enabled 1, disabled 0 during injected faults) are
+    separate quantities and get separate axes; legends sit outside the data.
+    """
     ts, events, det = tables["timeseries"], tables["events"], tables.get("detector")
     has_det = det is not None and len(det) and det["p_value"].notna().any()
-    fig = plt.figure(figsize=(13, 6.2), constrained_layout=True)
-    grid = fig.add_gridspec(2, 2, width_ratios=[1.15, 1])
+    fig = plt.figure(figsize=(14, 7.4), constrained_layout=True)
+    grid = fig.add_gridspec(3, 2, width_ratios=[1.0, 1.05], height_ratios=[1.1, 1.1, 0.6])
     ax = fig.add_subplot(grid[:, 0])
     draw_region(ax, scenario)
     colours = plt.get_cmap("tab10")
@@ -80,7 +110,7 @@ def plot_run(scenario: Scenario, tables: dict[str, pd.DataFrame], path: str | Pa
         for cell in cells:
             if len(cell):
                 c = np.vstack([cell, cell[:1]])
-                ax.plot(c[:, 0], c[:, 1], color="tab:blue", lw=0.8, alpha=0.7)
+                ax.plot(c[:, 0], c[:, 1], color="0.45", lw=0.8, alpha=0.8)
         for v, g in ts.groupby("vehicle"):
             g = g.sort_values("t")
             col = colours(int(v) % 10)
@@ -95,47 +125,56 @@ def plot_run(scenario: Scenario, tables: dict[str, pd.DataFrame], path: str | Pa
                 label=f"vehicle {v}" + (" (dead)" if g["state"].iloc[-1] == "dead" else ""),
             )
             ax.plot(g["goal_x"].iloc[-1], g["goal_y"].iloc[-1], "*", color=col, ms=12, mec="k")
-    ax.set_title(f"{scenario.name}: trajectories, final cells (lines), centroids (stars)")
+    ax.set_title(
+        "trajectories (hollow: start, filled: end), final cells (grey), goals (stars)",
+        fontsize=9,
+    )
     ax.set_xlabel("x (region units)")
     ax.set_ylabel("y (region units)")
-    ax.legend(loc="upper right", fontsize=8)
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.1), ncol=4, fontsize=8)
 
     axc = fig.add_subplot(grid[0, 1])
     if len(ts):
         cost = ts.groupby("t")["cost"].first()
         axc.plot(cost.index, cost.to_numpy(), color="black", label="total cost J (eq. 2)")
-    for row in events[events["kind"].isin(["fault_injected", "fault_detected"])].itertuples():
-        axc.axvline(
-            row.t, color="tab:red" if row.kind == "fault_injected" else "tab:orange", ls=":", lw=1
-        )
-    axc.set_xlabel("time (s)")
+    marks = {"fault_injected": ("tab:red", "fault injected"),
+             "fault_detected": ("tab:orange", "fault detected"),
+             "violation": ("magenta", "property violated")}  # fmt: skip
+    seen: set[str] = set()
+    for row in events[events["kind"].isin(list(marks))].itertuples():
+        mcol, lab = marks[str(row.kind)]
+        axc.axvline(row.t, color=mcol, ls=":" if row.kind != "violation" else "-", lw=1,
+                    label=None if lab in seen else lab)  # fmt: skip
+        seen.add(lab)
     axc.set_ylabel("coverage cost J")
-    axc.set_title("total cost over time (red: fault injected, orange: detected)")
-    axc.legend(fontsize=8)
+    axc.set_title("total cost over time", fontsize=9)
+    axc.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
 
-    axp = fig.add_subplot(grid[1, 1])
+    axp = fig.add_subplot(grid[1, 1], sharex=axc)
+    axs = fig.add_subplot(grid[2, 1], sharex=axc)
     if has_det and det is not None:
         alpha = scenario.detector.alpha
-        for v, g in det.groupby("vehicle"):
+        n = max(1, det["vehicle"].nunique())
+        for i, (v, g) in enumerate(det.groupby("vehicle")):
             g = g.sort_values("t")
             col = colours(int(v) % 10)
-            axp.plot(g["t"], g["p_value"], color=col, lw=1.4, label=f"p-value, vehicle {v}")
-            axp.plot(
-                g["t"],
-                controller_state(events, int(v), g["t"].to_numpy()),
-                color=col,
-                ls="--",
-                lw=1,
-                label=f"controller enabled, vehicle {v}",
-            )
-        axp.axhline(alpha, color="tab:red", lw=1, label=f"α = {alpha:g}")
+            axp.plot(g["t"], g["p_value"], color=col, lw=1.4, label=f"vehicle {v}")
+            # offset a little per vehicle so that overlapping 0/1 steps stay visible
+            state = controller_state(events, int(v), g["t"].to_numpy()) + 0.06 * (i - n / 2)
+            axs.step(g["t"], state, where="post", color=col, lw=1.2)
+        axp.axhline(alpha, color="tab:red", lw=1, ls="--", label=f"α = {alpha:g}")
         axp.set_ylim(-0.05, 1.05)
-        axp.legend(fontsize=7, loc="lower right", ncol=2)
+        axp.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
+        axs.set_yticks([0, 1], ["disabled", "enabled"])
+        axs.set_ylim(-0.4, 1.4)
     else:
         axp.text(0.5, 0.5, "no detector samples recorded", ha="center", va="center")
-    axp.set_xlabel("time (s)")
     axp.set_ylabel("sign test p-value")
-    axp.set_title("self-monitoring (seed Figure 4)")
+    axp.set_title("self-monitoring (seed Figure 4): faulty when p < α", fontsize=9)
+    axs.set_ylabel("controller")
+    axs.set_xlabel("time (s)")
+    axs.set_title("low-level controller (disabled during an injected fault)", fontsize=9)
+    fig.suptitle(run_title(scenario, events, title))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)

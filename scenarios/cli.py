@@ -75,7 +75,8 @@ def cmd_run(args: argparse.Namespace) -> int:
                 from analysis.plots import plot_run
 
                 figure = out / f"{scenario.name}.png"
-                plot_run(scenario, result.tables(), figure)
+                plot_run(scenario, result.tables(), figure,
+                         title=f"scenario {scenario.name}, seed {scenario.seed}")  # fmt: skip
             if args.animate:
                 from analysis.animate import animate_run
 

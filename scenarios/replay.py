@@ -200,7 +200,11 @@ def replay(directory: str | Path, run_id: int, *, plot: bool = False) -> ReplayR
     if plot:
         from analysis.plots import plot_run
 
-        plot_run(stored.scenario, result.tables(), Path(directory) / f"replay-run-{run_id}.png")
+        sweep = Path(directory) / "sweep.json"
+        what = (f"sweep {json.loads(sweep.read_text()).get('name')}" if sweep.is_file()
+                else f"scenario {stored.scenario.name}")  # fmt: skip
+        plot_run(stored.scenario, result.tables(), Path(directory) / f"replay-run-{run_id}.png",
+                 title=f"{what}, run {run_id} (replayed, seed {stored.seed})")  # fmt: skip
     return ReplayReport(
         run_id, divergence is None, stored_digest, new_digest, len(lines), divergence, result
     )

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
 import pytest
@@ -58,7 +59,7 @@ def test_gif_of_a_short_run(tmp_path: Path) -> None:
     with Image.open(out) as im:
         assert im.format == "GIF"
         assert im.n_frames == min(5, n_samples)
-        assert im.size == (512, 512)
+        assert im.size == (672, 512)  # the region and, beside it, the legend
         im.seek(0)
         first = np.asarray(im.convert("RGB"))
         im.seek(im.n_frames - 1)
@@ -73,3 +74,39 @@ def test_gif_needs_a_timeseries(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="fps"):
         animate_run(sc, simulate(load("paper-fig1", ["timing.duration=1"])).tables(),
                     tmp_path / "x.gif", fps=0)  # fmt: skip
+
+
+def test_every_message_kind_has_a_colour_of_its_own() -> None:
+    import typing
+
+    from matplotlib.colors import to_rgb
+
+    from analysis.animate import _KIND_COLOURS
+    from protocol.messages import Message
+
+    kinds = [c.__name__ for c in typing.get_args(Message)]
+    assert "Confirm" in kinds and set(kinds) <= set(_KIND_COLOURS)
+    rgb = [to_rgb(_KIND_COLOURS[k]) for k in kinds]
+    assert len(set(rgb)) == len(rgb)
+
+
+def test_violations_are_marked_from_their_instant_on(tmp_path: Path) -> None:
+    from analysis.animate import _draw_frame, _figure, _frames, _shown_messages
+
+    sc = load("paper-fig5", ["timing.duration=12"])
+    tables = simulate(sc).tables()
+    vio = tables["events"][tables["events"]["kind"] == "violation"]
+    assert len(vio), "paper-fig5 violates orphan early (README: What we found)"
+    ts = tables["timeseries"]
+    times = np.unique(ts["t"].to_numpy())
+    fr = _frames(sc, ts, _shown_messages(tables["messages"], False), tables["events"], times)
+    fig, ax = _figure(sc, False)
+    fig.set_dpi(40)  # drawn, not saved: only the artists matter
+    before = int(np.searchsorted(times, vio["t"].min()) - 1)
+    _draw_frame(ax, fr, max(before, 0))
+    assert "violation" not in ax.get_title()
+    _draw_frame(ax, fr, len(times) - 1)
+    assert "violation" in ax.get_title()
+    assert str(vio["trigger"].iloc[-1]) in ax.get_title()
+    assert any(str(vio["trigger"].iloc[0]) in t.get_text() for t in ax.texts)
+    plt.close(fig)

@@ -144,7 +144,7 @@ def test_plot_run_draws_trajectories_cells_cost_and_detector(run, drawn, tmp_pat
     scenario, tables = run
     plot_run(scenario, tables, tmp_path / "run.png")
     (fig,) = drawn
-    ax, axc, axp = fig.axes
+    ax, axc, axp, axs = fig.axes
     ts, events, det = tables["timeseries"], tables["events"], tables["detector"]
 
     # Trajectories: one line per vehicle, the recorded positions in time order.
@@ -159,7 +159,7 @@ def test_plot_run_draws_trajectories_cells_cost_and_detector(run, drawn, tmp_pat
     ]
     assert "vehicle 0 (dead)" in labels
     # Final cells: one closed outline per live vehicle, in the region's colour.
-    cells = [line for line in ax.get_lines() if line.get_color() == "tab:blue"]
+    cells = [line for line in ax.get_lines() if line.get_color() == "0.45"]
     assert len(cells) == int((last["state"] != "dead").sum())
     for line in cells:
         xy = np.column_stack([line.get_xdata(), line.get_ydata()])
@@ -178,14 +178,17 @@ def test_plot_run_draws_trajectories_cells_cost_and_detector(run, drawn, tmp_pat
     assert sorted(line.get_xdata()[0] for line in vlines) == sorted(marks["t"])
     assert len(marks) >= 2
 
-    # p-values, the α line and the controller state of each vehicle.
-    for v, g in det.groupby("vehicle"):
+    # p-values and the α line; the controller state (0/1) on an axis of its own, each
+    # vehicle's steps offset a little so that they stay apart.
+    states = axs.get_lines()
+    for i, (v, g) in enumerate(det.groupby("vehicle")):
         g = g.sort_values("t")
         by_label = {line.get_label(): line for line in axp.get_lines()}
-        assert _same(by_label[f"p-value, vehicle {v}"], g["t"], g["p_value"])
+        assert _same(by_label[f"vehicle {v}"], g["t"], g["p_value"])
         expected = controller_state(events, int(v), g["t"].to_numpy())
-        assert _same(by_label[f"controller enabled, vehicle {v}"], g["t"], expected)
-        assert by_label[f"controller enabled, vehicle {v}"].get_linestyle() == "--"
+        offset = states[i].get_ydata() - expected
+        assert np.ptp(offset) < 1e-12 and abs(offset[0]) < 0.2
+    assert [t.get_text() for t in axs.get_yticklabels()] == ["disabled", "enabled"]
     alpha = scenario.detector.alpha
     (alpha_line,) = [line for line in axp.get_lines() if line.get_label() == f"α = {alpha:g}"]
     assert np.allclose(alpha_line.get_ydata(), alpha)
@@ -210,5 +213,5 @@ def test_plot_run_writes_a_png_of_the_figure_size_and_closes_it(run, tmp_path: P
     assert path == target and isinstance(path, Path)
     with Image.open(path) as im:
         assert im.format == "PNG"
-        assert im.size == (13 * 110, round(6.2 * 110))  # figsize x dpi
+        assert im.size == (14 * 110, round(7.4 * 110))  # figsize x dpi
     assert plt.get_fignums() == open_before  # no figure left open per call
