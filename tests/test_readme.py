@@ -22,3 +22,39 @@ def test_quick_start_is_exactly_two_commands_install_run_and_test() -> None:
     cmds = [ln for ln in block.group(1).splitlines() if ln.startswith(("pip", "python", "desim"))]
     assert len(cmds) == 2
     assert "desim run paper-fig5" in cmds[0] and "pytest" in cmds[1]
+
+
+def _blocks(lang: str) -> list[str]:
+    return re.findall(rf"```{lang}\n(.*?)```", README.read_text(), re.S)
+
+
+def test_inline_files_are_the_files_they_name() -> None:
+    """A ```toml block opening with ``# path`` shows that file whole, as it is."""
+    shown = [b for b in _blocks("toml") if b.startswith("# ") and "/" in b.splitlines()[0]]
+    assert shown, "expected the README to show examples/noise-loss.toml"
+    for block in shown:
+        first, _, body = block.partition("\n")
+        path = README.parent / first.removeprefix("# ").strip()
+        assert path.is_file(), path
+        assert body == path.read_text(), f"the README's copy of {path.name} differs from it"
+
+
+def test_inline_desim_commands_parse() -> None:
+    """Every ``desim ...`` line of the README's shell blocks is a valid command line."""
+    import shlex
+
+    from scenarios.cli import _parser
+
+    lines = [ln for b in _blocks("bash") for ln in b.splitlines() if ln.startswith("desim ")]
+    assert len(lines) >= 10
+    for line in lines:
+        words = []
+        for w in shlex.split(line, comments=True)[1:]:
+            if w in ("&", "|", ">", ">>") or w.startswith(">"):
+                break
+            words.append(w)
+        try:
+            _parser().parse_args(words)
+        except SystemExit as exc:  # --version and --help exit 0 after printing
+            if exc.code not in (0, None):
+                raise AssertionError(f"README: {line!r} does not parse") from exc
