@@ -146,3 +146,20 @@ def test_report_of_nothing_is_an_error(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="dataset_dir"):
         write_report(tmp_path / "empty", tmp_path / "x.html")
     assert not (tmp_path / "x.html").exists()
+
+
+def test_a_one_run_report_prints_no_interval_of_one_sample(
+    small_dataset: Path, tmp_path: Path
+) -> None:
+    """One run: a bootstrap has nothing to resample, so no "351.4 [351.4, 351.4]"."""
+    d = tmp_path / "single"
+    for table in ("runs", "events", "timeseries", "detector", "messages"):
+        (d / table).mkdir(parents=True)
+        for f in sorted((small_dataset / table).glob("run-000000.parquet")):
+            shutil.copy(f, d / table / f.name)
+    reseal(d)
+    text = re.sub(r'src="[^"]*"', "", write_report(d, tmp_path / "1.html").read_text())
+    assert "1 runs (ok: 1)" in text
+    for v, lo, hi in re.findall(r"(-?[\d.e+-]+) \[(-?[\d.e+-]+), (-?[\d.e+-]+)\]", text):
+        assert not (v == lo == hi), f"{v} [{lo}, {hi}]"
+    assert "nan" not in text
