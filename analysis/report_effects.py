@@ -26,7 +26,8 @@ _MAX_FIGURES = 8
 _FACTOR_CAPTION = (
     "Each panel: one outcome per group of runs (n under each label), with its 95% "
     "interval (normal interval of the mean for per-run means; exact binomial for ratios "
-    "of counts). Categories are separate points; grid values and bins of a drawn factor "
+    "of counts; exact Poisson for false-alarm rates). Categories are separate points; "
+    "grid values and bins of a drawn factor "
     "(each at least {m} runs, labelled by its edges) form a trend. Cost vs no help: final "
     "J / J without help − 1, the mean over runs (below 0: help paid); runs improved: "
     "share of runs whose cost fell; detected and missed: shares of the injected "

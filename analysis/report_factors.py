@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from analysis.intervals import binomial_ci
+from analysis.intervals import binomial_ci, poisson_ci
 
 __all__ = [
     "MIN_BIN",
@@ -217,7 +217,10 @@ def group_outcomes(per: pd.DataFrame, codes: np.ndarray, k: int) -> pd.DataFrame
             m, lo, hi = _ratio_ci(kk, nn)
             row |= {key: m, f"{key}_lo": lo, f"{key}_hi": hi}
         fa, vh = float(p["false_alarms"].sum(min_count=1)), float(p["vehicle_hours"].sum())
-        row["false_alarm_rate"] = fa / vh if vh > 0 and np.isfinite(fa) else math.nan
+        ok = vh > 0 and np.isfinite(fa)
+        lo, hi = poisson_ci(fa, vh, 0.95) if ok else (math.nan, math.nan)
+        row |= {"false_alarm_rate": fa / vh if ok else math.nan,
+                "false_alarm_rate_lo": lo, "false_alarm_rate_hi": hi}  # fmt: skip
         rows.append(row)
     return pd.DataFrame(rows)
 
