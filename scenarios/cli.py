@@ -361,7 +361,8 @@ def cmd_report(args: argparse.Namespace) -> int:
     if not (src / "runs").is_dir():
         raise BadInput(f"DIR {str(src)!r}: not a dataset (no runs/ directory)")
     out = Path(args.out) if args.out else src / "report.html"
-    path = write_report(src, out, progress=not args.no_progress)
+    # A bar on a terminal only, as `desim check` does: a log file gets no carriage returns.
+    path = write_report(src, out, progress=not args.no_progress and sys.stderr.isatty())
     print(f"report written to {path}")
     return EXIT_OK
 
