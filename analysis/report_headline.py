@@ -22,6 +22,7 @@ import numpy as np
 import pandas as pd
 
 from analysis import metrics as M
+from analysis.intervals import bootstrap_ci
 from analysis.report_html import answer, metric_text, note, raw_table, table
 
 __all__ = ["DETECTION_DEFINITION", "detection_answer", "help_answer", "violations_answer"]
@@ -103,8 +104,6 @@ def help_answer(runs: pd.DataFrame, per: pd.DataFrame) -> list[str]:
 
 def _mean_row(x: np.ndarray) -> dict[str, float]:
     """cost_vs_no_help_mean with its bootstrap interval (none for fewer than 2 runs)."""
-    from analysis.intervals import bootstrap_ci
-
     rng = np.random.default_rng(0)
     est, lo, hi = bootstrap_ci(x, lambda a: a.mean(axis=1), rng, n_resamples=1000)
     return {"cost_vs_no_help_mean": est, "cost_vs_no_help_lo": lo, "cost_vs_no_help_hi": hi}
