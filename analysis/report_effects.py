@@ -84,7 +84,12 @@ def effects_section(runs: pd.DataFrame, per: pd.DataFrame, groups: list[F.Groups
         rest = ", ".join(g.factor for g in groups[_MAX_FIGURES:])
         parts.append(note(f"less influential factors not drawn: {rest}"))
     if len(groups) >= 2:
-        parts.extend(_interaction(runs, per, groups[0], groups[1]))
+        key, _ = _outcome(per)
+        eta = etas["detected" if key == "detected" else key]
+        if np.isfinite(eta[groups[0].factor]) or np.isfinite(eta[groups[1].factor]):
+            parts.extend(_interaction(runs, per, groups[0], groups[1]))
+        else:  # a constant outcome: a crossed figure would draw rounding noise
+            parts.append(note(f"{key} does not vary across runs: no interaction to draw"))
     return parts
 
 
