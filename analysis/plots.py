@@ -81,6 +81,22 @@ def run_title(scenario: Scenario, events: pd.DataFrame, what: str | None = None)
     return f"{head}: VIOLATES {', '.join(props)} (first at t = {float(vio['t'].min()):.2f} s)"
 
 
+def _cost_title(ts: pd.DataFrame, events: pd.DataFrame, messages: pd.DataFrame | None) -> str:
+    """The cost panel's title: what `desim run` prints, J from start to end and the help
+    episodes (desim.outcomes), so that the figure tells the summary's story."""
+    title = "total cost over time"
+    if len(ts):
+        cost = ts.groupby("t")["cost"].first()
+        title += f": J {cost.iloc[0]:.4g} → {cost.iloc[-1]:.4g}"
+    if len(events) and "role" in events:
+        from desim.outcomes import protocol_outcomes
+
+        msgs = messages if messages is not None else pd.DataFrame({"episode": []})
+        p = protocol_outcomes(events, msgs)
+        title += f"; help episodes {p['episodes_started']}, succeeded {p['episodes_succeeded']}"
+    return title
+
+
 def plot_run(
     scenario: Scenario,
     tables: dict[str, pd.DataFrame],
@@ -147,7 +163,7 @@ def plot_run(
                     label=None if lab in seen else lab)  # fmt: skip
         seen.add(lab)
     axc.set_ylabel("coverage cost J")
-    axc.set_title("total cost over time", fontsize=9)
+    axc.set_title(_cost_title(ts, events, tables.get("messages")), fontsize=9)
     axc.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
 
     axp = fig.add_subplot(grid[1, 1], sharex=axc)
