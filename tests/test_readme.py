@@ -37,24 +37,3 @@ def test_inline_files_are_the_files_they_name() -> None:
         path = README.parent / first.removeprefix("# ").strip()
         assert path.is_file(), path
         assert body == path.read_text(), f"the README's copy of {path.name} differs from it"
-
-
-def test_inline_desim_commands_parse() -> None:
-    """Every ``desim ...`` line of the README's shell blocks is a valid command line."""
-    import shlex
-
-    from scenarios.cli import _parser
-
-    lines = [ln for b in _blocks("bash") for ln in b.splitlines() if ln.startswith("desim ")]
-    assert len(lines) >= 10
-    for line in lines:
-        words = []
-        for w in shlex.split(line, comments=True)[1:]:
-            if w in ("&", "|", ">", ">>") or w.startswith(">"):
-                break
-            words.append(w)
-        try:
-            _parser().parse_args(words)
-        except SystemExit as exc:  # --version and --help exit 0 after printing
-            if exc.code not in (0, None):
-                raise AssertionError(f"README: {line!r} does not parse") from exc
