@@ -215,7 +215,7 @@ def write_report(
                 *detection_answer(det_all, d.per),
                 *violations_answer(d.runs, d.per, root),
             ],
-            lambda: effects_section(d.runs, d.per, d.groups),
+            lambda: effects_section(d.runs, d.per, d.groups, d.params),
             lambda: detection_section(d, det_all),
             lambda: cost_section(d, cost_all, best_starts),
             lambda: protocol_section(d),

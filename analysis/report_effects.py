@@ -16,7 +16,7 @@ import numpy as np
 import pandas as pd
 
 from analysis import report_factors as F
-from analysis.report_figures import factor_figure, interaction_figure
+from analysis.report_figures import factor_figure, interaction_figure, runs_scatter
 from analysis.report_html import figure, note, raw_table, table
 
 __all__ = ["effects_section"]
@@ -47,16 +47,44 @@ def _outcome(per: pd.DataFrame) -> tuple[str, str]:
     return "cost_change", "final cost vs no help (%)"
 
 
-def effects_section(runs: pd.DataFrame, per: pd.DataFrame, groups: list[F.Groups]) -> list[str]:
-    """Ranking, one figure per factor, and the interaction of the top two."""
+def _too_few(runs: pd.DataFrame, per: pd.DataFrame, params: list[str]) -> list[str]:
+    """Drawn continuous factors with too few runs for two bins of MIN_BIN."""
+    ok = runs.loc[per.index]
+    return [p for p in params if not F.is_categorical(ok[p])
+            and ok[p].nunique() > F.MAX_GRID and F.factor_groups(ok[p]) is None]  # fmt: skip
+
+
+def _each_run(runs: pd.DataFrame, per: pd.DataFrame, params: list[str]) -> list[str]:
+    """The outcome of every run against each drawn factor too small to bin."""
+    small = _too_few(runs, per, params)
+    if not small:
+        return []
+    key, label = _outcome(per)
+    img = runs_scatter(runs.loc[per.index], per, small[:_MAX_FIGURES], key, label)
+    return [
+        "<h3>Drawn factors with too few runs to bin</h3>",
+        figure(img, (
+            f"Each dot is one run: {label} against the factor's drawn value. With fewer than "
+            f"{2 * F.MIN_BIN} runs a drawn factor gets no bins (two of {F.MIN_BIN} runs at "
+            "least) and no trend: read these as raw data, every other factor varying too."
+        )),
+    ]  # fmt: skip
+
+
+def effects_section(
+    runs: pd.DataFrame, per: pd.DataFrame, groups: list[F.Groups], params: list[str]
+) -> list[str]:
+    """Ranking, one figure per factor, the interaction of the top two, and the runs one by
+    one against drawn factors too small to bin."""
     parts = ["<h2>Effect of each factor</h2>"]
+    scatter = _each_run(runs, per, params)
     if not groups:
         parts.append(note(
             "no factor has groups to compare: nothing varies, or every varying parameter "
             f"is drawn per run with fewer than {2 * F.MIN_BIN} runs (two bins of "
             f"{F.MIN_BIN}) or is structured"
         ))  # fmt: skip
-        return parts
+        return [*parts, *scatter]
     rows = []
     etas = {k: F.influence(per, groups, k) for k in ("cost_change", "violating", "detected")}
     for g in groups:
@@ -90,7 +118,7 @@ def effects_section(runs: pd.DataFrame, per: pd.DataFrame, groups: list[F.Groups
             parts.extend(_interaction(runs, per, groups[0], groups[1]))
         else:  # a constant outcome: a crossed figure would draw rounding noise
             parts.append(note(f"{key} does not vary across runs: no interaction to draw"))
-    return parts
+    return [*parts, *scatter]
 
 
 def _regroup(runs: pd.DataFrame, per: pd.DataFrame, g: F.Groups, others: int, most: int):

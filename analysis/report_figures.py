@@ -26,10 +26,11 @@ matplotlib.use("Agg")  # files only: no display on CI machines
 import matplotlib.pyplot as plt
 import numpy as np
 import pandas as pd
+from matplotlib.ticker import MaxNLocator
 
 from analysis.report_factors import OUTCOMES, Groups, group_outcomes
 
-__all__ = ["factor_figure", "fates_figure", "histograms", "interaction_figure"]
+__all__ = ["factor_figure", "fates_figure", "histograms", "interaction_figure", "runs_scatter"]
 
 _WIDTH = 12.5  # inches at 90 dpi: 1,125 px, inside the page's 1,200 px body
 
@@ -134,6 +135,31 @@ def interaction_figure(
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
     ax.set_title(title, fontsize=10)
+    return _png(fig)
+
+
+def runs_scatter(
+    runs: pd.DataFrame, per: pd.DataFrame, factors: list[str], key: str, label: str
+) -> str:
+    """One dot per run: ``key`` (a per-run outcome of ``per``) against each factor."""
+    y = per[key].to_numpy(float) * (100.0 if key in ("cost_change", "violating") else 1.0)
+    if not np.isfinite(y).any() or not factors:
+        return ""
+    cols = min(3, len(factors))
+    rows = -(-len(factors) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(_WIDTH, 2.9 * rows), squeeze=False)
+    fig.subplots_adjust(left=0.06, right=0.99, top=1 - 0.35 / (2.9 * rows),
+                        bottom=0.5 / (2.9 * rows), hspace=0.6, wspace=0.22)  # fmt: skip
+    for ax, f in zip(axes.ravel(), factors, strict=False):
+        ax.plot(runs[f].to_numpy(float), y, "o", ms=4, alpha=0.7, color="tab:blue")
+        ax.set_xlabel(f, fontsize=8)
+        ax.set_ylabel(label, fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.xaxis.set_major_locator(MaxNLocator(5))  # drawn values: long tick labels
+        ax.margins(y=0.15)
+        ax.grid(alpha=0.3)
+    for ax in axes.ravel()[len(factors) :]:
+        ax.set_axis_off()
     return _png(fig)
 
 

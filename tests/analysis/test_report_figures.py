@@ -22,6 +22,7 @@ from analysis.report_figures import (
     fates_figure,
     histograms,
     interaction_figure,
+    runs_scatter,
 )
 
 PREFIX = '<img alt="figure" src="data:image/png;base64,'
@@ -116,3 +117,13 @@ def test_histograms_and_fates() -> None:
     assert wide.size[0] > single.size[0]
     fates = pd.DataFrame({"delivered": [8, 5], "dropped_loss": [0, 3]}, index=["0", "0.2"])
     _image(fates_figure(fates, "network.loss"))
+
+
+def test_a_small_sweeps_drawn_factors_are_shown_run_by_run() -> None:
+    runs = _runs(40)  # too few for two bins of MIN_BIN
+    per = per_run_outcomes(runs)
+    assert factor_groups(runs["network.loss"]) is None
+    img = runs_scatter(runs, per, ["network.loss"], "cost_change", "cost (%)")
+    assert _image(img).size[0] <= 1200
+    assert runs_scatter(runs, per.assign(cost_change=np.nan), ["network.loss"], "cost_change",
+                        "c") == ""  # fmt: skip
