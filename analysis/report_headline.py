@@ -55,6 +55,10 @@ def _cmd(*words: object) -> str:
     return html.escape(shlex.join(str(w) for w in words))
 
 
+def _runs(n: int) -> str:
+    return f"{n} run" if n == 1 else f"{n} runs"
+
+
 def _pct(x: float) -> str:
     return "–" if not np.isfinite(x) else f"{100 * x:+.1f} %"
 
@@ -158,7 +162,7 @@ def violations_answer(runs: pd.DataFrame, per: pd.DataFrame, root: str) -> list[
         parts.append(answer(f"No property was violated in any of the {n} runs."))
         return parts
     bad = int(np.nansum(per["violating"]))
-    names = ", ".join(f"{html.escape(str(r.property))} ({int(r.runs_violating)} runs)"
+    names = ", ".join(f"{html.escape(str(r.property))} ({_runs(int(r.runs_violating))})"
                       for r in hit.itertuples())  # fmt: skip
     parts.append(answer(f"<b>{bad} of {n} runs violate a property</b>: {names}."))
     rows = []
