@@ -122,6 +122,8 @@ MEANINGS = {
     "sensing.beacon_period": "beacon broadcast period (s)",
     "sensing.beacon_timeout": "a peer unheard this long is forgotten (s)",
     "detector.distance": "distance to goal the test watches: along the planned path, or straight",
+    "detector.kind": "`sign`: the seed's sign test on the distance to goal (V); `motion`: "
+    "achieved against commanded displacement (docs/reading.md 3.5)",
     "network.latency": "one-way delay of every link (unless `links` overrides it)",
     "network.links": "per directed link latency overrides",
     "network.loss": "probability that a message copy is lost (Bernoulli)",
