@@ -43,8 +43,9 @@ def sensing_process(env: simpy.Environment, world: World, i: int, phase: float) 
     while True:
         if world.alive[i]:
             sample = tick % every == 0
-            path = world.sense(i, full=sample)  # S_i only where the detector reads it
+            path = world.tick(i, full=sample)  # S_i only where the detector reads it
             if sample:
+                assert path is not None  # a full plan
                 world.detector_sample(i, path, path.points[0])
             tick += 1
         yield env.timeout(timing.sensing_period)

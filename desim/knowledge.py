@@ -15,9 +15,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from desim.kernels.measure import noisy_clamped
 from desim.rng import Streams
 from desim.scenario import Scenario
-from desim.vehicles import clamp_list, clamp_to_region
+from desim.vehicles import clamp_list, clamp_to_region, nearest_in_region
 
 __all__ = ["Knowledge"]
 
@@ -53,6 +54,7 @@ class Knowledge:
         self.halfplanes = list(
             zip(normals[:, 0].tolist(), normals[:, 1].tolist(), offsets.tolist(), strict=True)
         )
+        self.hp = np.ascontiguousarray(np.column_stack([normals, offsets]), dtype=float)
         # Beacon knowledge: last heard position and time of each peer, per vehicle.
         small = n <= BEACON_TABLE_MAX
         self.heard_pos = np.repeat(pos[None, :, :], n, axis=0) if small else None
@@ -110,3 +112,31 @@ class Knowledge:
             clamp_list(P, self.halfplanes)
             return P, known, False
         return pos.tolist(), known, True
+
+    def measure_small(
+        self, i: int, pos: np.ndarray, alive: np.ndarray, now: float
+    ) -> tuple[np.ndarray, np.ndarray, bool]:
+        """:meth:`measure_lists` as arrays, for the compiled small-fleet tick.
+
+        The same values: the noise ``p + σ z`` and the clamping passes of
+        :func:`desim.vehicles.clamp_list` run compiled
+        (:func:`desim.kernels.measure.noisy_clamped`).  With exact knowledge the true
+        ``pos`` itself is returned (not a copy: the tick reads it before anything moves).
+        """
+        sensing = self.sensing
+        if sensing.knowledge != "oracle":
+            P, known = self.measure(i, pos, alive, now)
+            return P, known, False
+        known = alive.copy()
+        known[i] = True
+        if sensing.noise_sigma > 0:
+            z = self.streams.get("vehicle", i).standard_normal(pos.shape)
+            P, out = noisy_clamped(pos, z, sensing.noise_sigma, self.hp)
+            if out:  # an acute corner: the exact nearest point, as clamp_list
+                hp = self.halfplanes
+                for r in range(len(P)):
+                    x, y = P[r].tolist()
+                    if any(nx * x + ny * y - off > 0 for nx, ny, off in hp):
+                        P[r] = nearest_in_region(x, y, hp)
+            return P, known, False
+        return pos, known, True

@@ -22,7 +22,6 @@ so the descent *direction* only needs the bracket (no fractional power per step)
 from __future__ import annotations
 
 import math
-from math import sqrt as _sqrt
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -39,13 +38,10 @@ __all__ = [
     "descent_direction",
     "eta",
     "eta_gradient",
-    "field_at",
-    "obstacle_tuples",
     "project_goal",
 ]
 
 MANY_OBSTACLES = 8  # above this many obstacles, a numpy pre-filter picks the nearby ones
-_CRIT_EPS2 = 1e-24  # ||G||² below this fraction of its parts' scale: a critical point
 
 
 #: Bounds of the shape parameter k.  The flow evaluates γ^k and, with many obstacles,
@@ -216,62 +212,9 @@ def eta_gradient(q, goal, centres, radii, k: float, d: float) -> np.ndarray:
 # ---------------------------------------------------------------- scalar kernel
 
 
-def obstacle_tuples(
-    c: np.ndarray, rho: np.ndarray, d: float
-) -> list[tuple[float, float, float, float]]:
-    """Obstacles as (cx, cy, ρ, (ρ + d)²) tuples for the scalar kernels."""
-    return [(x, y, p, (p + d) ** 2) for (x, y), p in zip(c.tolist(), rho.tolist(), strict=True)]
-
-
-def field_at(qx, qy, gx, gy, obs, kinv, d, d2, lam):
-    """Bracket G = β∇γ - (γ/k)∇β at one point (pure Python: faster for few obstacles).
-
-    Returns (Gx, Gy, critical, in_zone, colliding, level) where level = β / γ^k orders
-    points like -η (η^k = 1 / (1 + β/γ^k)) without the fractional power.
-    """
-    ex = qx - gx
-    ey = qy - gy
-    beta = 1.0
-    bx = by = 0.0
-    in_zone = colliding = False
-    for cx, cy, rho, zone2 in obs:
-        dx = qx - cx
-        dy = qy - cy
-        dist2 = dx * dx + dy * dy
-        if dist2 >= zone2:  # r >= d: β_j = 1, skip the square root
-            continue
-        in_zone = True
-        dist = _sqrt(dist2)
-        r = dist - rho
-        if r <= 0.0:
-            colliding = True
-            beta = bx = by = 0.0
-            continue
-        s = r * r - d2
-        s2 = s * s
-        den = s2 + 1.0
-        bj = 1.0 - lam * s2 / den
-        w = -4.0 * lam * r * s / (den * den * dist)  # (dβ_j/dr) / dist
-        # running product rule: ∇(β_1..β_j) = ∇(β_1..β_{j-1}) β_j + (β_1..β_{j-1}) ∇β_j
-        bx = bx * bj + beta * w * dx
-        by = by * bj + beta * w * dy
-        beta *= bj
-    gamma = ex * ex + ey * ey
-    ax = 2.0 * beta * ex
-    ay = 2.0 * beta * ey
-    cxv = gamma * kinv * bx
-    cyv = gamma * kinv * by
-    gxv = ax - cxv
-    gyv = ay - cyv
-    g2 = gxv * gxv + gyv * gyv
-    critical = g2 <= _CRIT_EPS2 * (ax * ax + ay * ay + cxv * cxv + cyv * cyv) or g2 == 0.0
-    gk = gamma ** (1.0 / kinv)
-    level = beta / gk if gk > 0.0 else math.inf  # gk may underflow next to the goal
-    return gxv, gyv, critical, in_zone, colliding, level
-
-
 def descent_direction(q, goal, centres, radii, k: float, d: float) -> np.ndarray:
-    """Unit vector along -∇η at q (scalar fast path of :func:`eta_gradient`).
+    """Unit vector along -∇η at q (the flow's compiled field, :func:`eta_gradient`'s
+    direction).
 
     Returns
     -------
@@ -282,10 +225,12 @@ def descent_direction(q, goal, centres, radii, k: float, d: float) -> np.ndarray
     gx, gy = check_point(goal, "goal").tolist()
     c, rho = check_obstacles(centres, radii)
     _shape(k, d)
-    obs = obstacle_tuples(c, rho, d)
-    gxv, gyv, critical, _, _, _ = field_at(
-        qx, qy, gx, gy, obs, 1.0 / k, d, d * d, (1 + d**4) / d**4
-    )
+    from desim.kernels.flow import field
+
+    zone, lam = (rho + d) ** 2, (1 + d**4) / d**4
+    cx, cy = c[:, 0].copy(), c[:, 1].copy()
+    gxv, gyv, critical, _, _, _ = field(qx, qy, gx, gy, cx, cy, rho, zone, len(rho), 1.0 / k,
+                                        d * d, lam)  # fmt: skip
     if critical:
         return np.zeros(2)
     n = math.hypot(gxv, gyv)

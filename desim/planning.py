@@ -25,10 +25,11 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from desim.flow import FlowPath, flow_core, region_edges
+from desim.flow import FlowPath, as_flow_path, flow_arrays, region_edges
 from desim.geometry import voronoi_cell
+from desim.kernels.flow import CUT
 from desim.motion import plan_horizon
-from desim.navigation import MANY_OBSTACLES, project_goal
+from desim.navigation import project_goal
 from desim.region import separate_coincident
 from desim.sensing import SMALL_FLEET, SmallSensing
 
@@ -41,8 +42,10 @@ __all__ = ["GOAL_EVENT_DISTANCE", "ArrayPlanner", "FloatPlanner", "Planner", "ma
 #: (region units); recording every sensing tick would drown the events table.
 GOAL_EVENT_DISTANCE = 0.02
 
-# (sx, sy, tx, ty, centres, radii, tuples): the inputs of a vehicle's last plan
-FlowArgs = tuple[float, float, float, float, "np.ndarray | None", object, "list | None"]
+# (sx, sy, tx, ty, centres, radii): the inputs of a vehicle's last plan
+FlowArgs = tuple[float, float, float, float, np.ndarray, np.ndarray]
+# (points, length, status, steps, gx, gy): a cut plan as the kernel returned it
+FlowResult = tuple[np.ndarray, float, int, int, float, float]
 
 
 class Planner:
@@ -58,15 +61,18 @@ class Planner:
         self.exact = sc.sensing.knowledge == "oracle" and sc.sensing.noise_sigma == 0
         self._plan_key: list[tuple | None] = [None] * n
         self._flow_args: list[FlowArgs | None] = [None] * n
-        self._last_path: list[FlowPath | None] = [None] * n
+        # the last plan: a FlowPath, or a cut plan as the kernel returned it
+        self._last_path: list[FlowPath | FlowResult | None] = [None] * n
         self._last_goal_event = np.full((n, 2), np.nan)
+        self._tol = sc.navigation.goal_tolerance
 
-    def sense(self, i: int, full: bool = True) -> FlowPath:
+    def tick(self, i: int, full: bool = True) -> FlowPath | None:
         """Sensing tick of vehicle i: measure, compute goal p*_i, replan (seed II.C-D).
 
         ``full=False`` (a tick without a detector sample) plans only up to
         :attr:`horizon`: the vehicle replans next tick before it can get that far, so it
-        moves exactly as on the full plan, and S_i is not needed.
+        moves exactly as on the full plan, and S_i is not needed: None is returned (no
+        :class:`FlowPath` is built for the cut plan; :meth:`sense` builds one).
 
         With exact knowledge (oracle, no noise) and a world unchanged since i's last tick
         (no vehicle moved, same waypoint, same live set) the result is the same as last
@@ -75,21 +81,47 @@ class Planner:
         w = self.w
         w.sync()  # the key below holds the fleet's version
         hz = math.inf if full else self.horizon
-        if not self.exact:
-            return self.plan(i, hz)
-        wp = w.waypoint[i]
-        key = (w.version, w.alive.tobytes(), None if wp is None else wp.tobytes())
-        last = self._last_path[i]
-        if self._plan_key[i] == key and last is not None and not (full and last.partial):
-            return last
+        if self.exact:
+            wp = w.waypoint[i]
+            key = (w.version, w.alive.tobytes(), None if wp is None else wp.tobytes())
+            last = self._last_path[i]
+            if self._plan_key[i] == key and last is not None:
+                if type(last) is FlowPath:
+                    return last
+                if not full:
+                    return None
+            self._plan_key[i] = key
         path = self.plan(i, hz)
-        self._plan_key[i] = key
         self._last_path[i] = path
-        return path
+        return path if type(path) is FlowPath else None
 
-    def plan(self, i: int, horizon: float = math.inf) -> FlowPath:
-        """One tick of vehicle i without the plan cache (the backend's work)."""
+    def sense(self, i: int, full: bool = True) -> FlowPath:
+        """:meth:`tick`, with a cut plan as a :class:`FlowPath` too (``partial=True``)."""
+        path = self.tick(i, full)
+        if path is not None:
+            return path
+        last = self._last_path[i]
+        assert type(last) is tuple
+        return as_flow_path(last, self._tol)
+
+    def plan(self, i: int, horizon: float = math.inf) -> FlowPath | FlowResult:
+        """One tick of vehicle i without the plan cache (the backend's work): the full
+        plan as a FlowPath, a cut plan as the kernel returned it."""
         raise NotImplementedError
+
+    def _flow(self, i: int, args: FlowArgs, horizon: float, to_waypoint: bool,
+              gx: float, gy: float) -> FlowPath | FlowResult:  # fmt: skip
+        """Plan the flow from ``args`` and make it vehicle i's plan."""
+        self._flow_args[i] = args
+        res = flow_arrays(*args, self.w.sc.navigation, self.edges, horizon)
+        if res[2] == CUT:
+            pts = res[0]
+            pts.flags.writeable = False
+            self._adopt(i, pts, res[1], True, False, to_waypoint, gx, gy)
+            return res
+        path = as_flow_path(res, self._tol)
+        self._adopt(i, path.points, path.length, False, path.stalled, to_waypoint, gx, gy)
+        return path
 
     def complete_plan(self, i: int) -> np.ndarray:
         """The full plan of which vehicle i's cut plan is the start (``Plans.extend``).
@@ -101,27 +133,28 @@ class Planner:
         w = self.w
         args = self._flow_args[i]
         assert args is not None  # set by the tick whose plan is being extended
-        sx, sy, tx, ty, c, rho, tuples = args
-        full = flow_core(sx, sy, tx, ty, c, rho, w.sc.navigation, self.edges, tuples)
+        sx, sy = args[0], args[1]
+        full = as_flow_path(flow_arrays(*args, w.sc.navigation, self.edges), self._tol)
         last = self._last_path[i]
-        if last is not None and last.partial and last.points[0].tolist() == [sx, sy]:
+        if type(last) is tuple and last[0][0].tolist() == [sx, sy]:
             self._last_path[i] = full  # the exact-mode plan cache must not keep the cut
         w.stalled[i] = full.stalled
         w.path_length[i] = full.length
         return full.points
 
-    def _adopt(self, i: int, path: FlowPath, to_waypoint: bool, gx: float, gy: float) -> None:
-        """Make ``path`` vehicle i's plan and note what it tells (both backends)."""
+    def _adopt(self, i: int, points: np.ndarray, length: float, partial: bool, stalled: bool,
+               to_waypoint: bool, gx: float, gy: float) -> None:  # fmt: skip
+        """Make the plan ``points`` vehicle i's and note what it tells (both backends)."""
         w = self.w
-        if not path.partial:  # stalled and S_i are known from full plans only
-            w.stalled[i] = path.stalled
-            w.path_length[i] = path.length
-        w.plans.set(i, path.points, partial=path.partial)
+        if not partial:  # stalled and S_i are known from full plans only
+            w.stalled[i] = stalled
+            w.path_length[i] = length
+        w.plans.set(i, points, partial=partial)
         if to_waypoint and not w.waypoint_reported[i]:
             # The seed's proposed MovingToWaypoint exit: "near its goal" = within the
             # detector's distance threshold (path length, as the detector measures it; a
             # cut plan is longer than the horizon, itself longer than that threshold).
-            if path.length <= max(w.sc.detector.threshold, w.sc.navigation.goal_tolerance):
+            if length <= max(w.sc.detector.threshold, self._tol):
                 w.waypoint_reported[i] = True
                 w.notify(i, "waypoint_reached")
         lx, ly = self._last_goal_event[i].tolist()
@@ -136,7 +169,7 @@ class Planner:
 class ArrayPlanner(Planner):
     """The tick on numpy arrays and the checked functions of :mod:`desim.geometry`."""
 
-    def plan(self, i: int, horizon: float = math.inf) -> FlowPath:
+    def plan(self, i: int, horizon: float = math.inf) -> FlowPath | FlowResult:
         w = self.w
         P, known = w.measure(i)
         centroid = self.centroid_of(i, P, known)
@@ -149,11 +182,8 @@ class ArrayPlanner(Planner):
         centres, radii = self.obstacles_for(i, P, known)
         c, rho = np.asarray(centres, float).reshape(-1, 2), np.asarray(radii, float)
         sx, sy, tx, ty = P[i].tolist() + target.tolist()
-        self._flow_args[i] = (sx, sy, tx, ty, c, rho, None)
-        path = flow_core(sx, sy, tx, ty, c, rho, w.sc.navigation, self.edges,
-                         horizon=horizon)  # fmt: skip
-        self._adopt(i, path, wp is not None, *goal.tolist())
-        return path
+        gx, gy = goal.tolist()
+        return self._flow(i, (sx, sy, tx, ty, c, rho), horizon, wp is not None, gx, gy)
 
     def centroid_of(self, i: int, P: np.ndarray, known: np.ndarray) -> np.ndarray:
         """Centroid of V_i as vehicle i computes it from its knowledge (seed II.C)."""
@@ -200,13 +230,13 @@ class FloatPlanner(Planner):
         self.small = SmallSensing(world.region, world.density, sc.fleet.radius, world.obst_c,
                                   world.obst_r + sc.fleet.radius, sc.navigation.d)  # fmt: skip
 
-    def plan(self, i: int, horizon: float = math.inf) -> FlowPath:
+    def plan(self, i: int, horizon: float = math.inf) -> FlowPath | FlowResult:
         w = self.w
-        P, known, truth = w.measure_lists(i)
+        P, known, truth = w.measure_small(i)
         if truth and w.alive[i]:
             cx, cy = w.tessellation().centroid[i].tolist()  # shared by the fleet
             if not (math.isfinite(cx) and math.isfinite(cy)):
-                cx, cy = P[i]
+                cx, cy = P[i].tolist()
         else:
             cx, cy = self.small.centroid(P, i, known)
         if len(w.obst_r):
@@ -218,19 +248,9 @@ class FloatPlanner(Planner):
         else:
             tx, ty = wp.tolist()
         w.target[i] = (tx, ty)
-        cs, rs_list, tuple_list = self.small.obstacles(P, i, known)
-        c: np.ndarray | None = None
-        rs: list[float] | np.ndarray = rs_list
-        tuples: list | None = tuple_list
-        if len(rs_list) > MANY_OBSTACLES:  # the planner's numpy pre-filter takes arrays
-            c, tuples = np.array(cs, dtype=float).reshape(-1, 2), None
-            rs = np.array(rs_list, dtype=float)
-        self._flow_args[i] = (P[i][0], P[i][1], tx, ty, c, rs, tuples)
-        path = flow_core(
-            P[i][0], P[i][1], tx, ty, c, rs, w.sc.navigation, self.edges, tuples, horizon
-        )
-        self._adopt(i, path, wp is not None, cx, cy)
-        return path
+        c, rho = self.small.obstacle_arrays(P, i, known)
+        sx, sy = P[i].tolist()
+        return self._flow(i, (sx, sy, tx, ty, c, rho), horizon, wp is not None, cx, cy)
 
 
 def make_planner(world: World) -> Planner:

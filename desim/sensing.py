@@ -22,6 +22,7 @@ import math
 import numpy as np
 
 from desim.density import GaussianMixture, Uniform
+from desim.kernels.flow import fleet_obstacles
 from desim.kernels.poly import own_cell, uniform_moments
 from desim.region import as_region, separate_coincident
 
@@ -55,27 +56,35 @@ class SmallSensing:
         self._gauss = density if type(density) is GaussianMixture else None
         self._rv = 2.0 * float(body_radius)
         self._zone_v = (self._rv + d) ** 2
+        self._sc = np.ascontiguousarray(np.asarray(obst_c, float).reshape(-1, 2))
+        self._sr = np.ascontiguousarray(np.asarray(obst_r, float).reshape(-1))
         self._static = [
             (x, y, p, (p + d) ** 2)
             for (x, y), p in zip(np.asarray(obst_c, float).reshape(-1, 2).tolist(),
                                  np.asarray(obst_r, float).tolist(), strict=True)
         ]  # fmt: skip
 
-    def _centroid_apart(self, P: list, i: int, known: list) -> tuple[float, float]:
+    def _centroid_apart(
+        self, P: list | np.ndarray, i: int, known: list | np.ndarray
+    ) -> tuple[float, float]:
         # Rare (a peer measured on this very point): the slow path, once per such tick.
         idx = [j for j in range(len(P)) if known[j] or j == i]
         moved = separate_coincident(np.asarray(P, dtype=float), self._region, idx).tolist()
         return self.centroid(moved, i, known)
 
-    def centroid(self, P: list, i: int, known: list) -> tuple[float, float]:
+    def centroid(
+        self, P: list | np.ndarray, i: int, known: list | np.ndarray
+    ) -> tuple[float, float]:
         """Centroid of V_i among the known generators; ``P[i]`` itself for an empty cell.
 
-        ``P`` is a list of n ``[x, y]``, ``known`` a list of n bools (``known[i]`` true).
+        ``P`` is n ``[x, y]`` (a list or an (n, 2) float array), ``known`` n bools
+        (``known[i]`` true).
         Coincident known generators share their cell
         (:func:`desim.region.separate_coincident`).
         """
-        px, py = P[i]
-        verts, _, clash = own_cell(np.array(P, dtype=float), np.array(known, dtype=bool), i,
+        Pa = np.asarray(P, dtype=float)
+        px, py = Pa[i].tolist()
+        verts, _, clash = own_cell(Pa, np.asarray(known, dtype=bool), i,
                                    self._verts, self._labels, self._tol, self._tol2)  # fmt: skip
         if clash >= 0:
             return self._centroid_apart(P, i, known)
@@ -109,3 +118,10 @@ class SmallSensing:
         tuples = [(x, y, rv, zv) for j, (x, y) in enumerate(P) if known[j] and j != i]
         tuples.extend(self._static)
         return [(t[0], t[1]) for t in tuples], [t[2] for t in tuples], tuples
+
+    def obstacle_arrays(
+        self, P: np.ndarray, i: int, known: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`obstacles` as the arrays ``(centres (o, 2), radii (o,))`` the compiled
+        flow takes, from ``P (n, 2)`` and ``known (n,)`` arrays."""
+        return fleet_obstacles(P, known, i, self._rv, self._sc, self._sr)

@@ -201,6 +201,10 @@ class World:
         """:meth:`measure` as Python lists (small fleets), and whether P is the truth."""
         return self.knowledge.measure_lists(i, self.pos, self.alive, self.env.now)
 
+    def measure_small(self, i: int) -> tuple[np.ndarray, np.ndarray, bool]:
+        """:meth:`measure_lists` as arrays (:meth:`desim.knowledge.Knowledge.measure_small`)."""
+        return self.knowledge.measure_small(i, self.pos, self.alive, self.env.now)
+
     def tessellation(self) -> Tessellation:
         """Cells, centroids and costs of the true positions of live vehicles (cached)."""
         self.sync()
@@ -219,6 +223,10 @@ class World:
     def sense(self, i: int, full: bool = True) -> FlowPath:
         """Sensing tick of vehicle i: measure, goal, replan (:mod:`desim.planning`)."""
         return self.planner.sense(i, full)
+
+    def tick(self, i: int, full: bool = True) -> FlowPath | None:
+        """:meth:`sense` without building a FlowPath for a cut plan (None then)."""
+        return self.planner.tick(i, full)
 
     def use_planner(self, planner: Planner) -> None:
         """Plan with ``planner`` from now on (the backend is chosen once, at creation)."""

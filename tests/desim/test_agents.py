@@ -36,7 +36,7 @@ def _scenario(**kw) -> Scenario:
 
 
 class _Recorder:
-    """A world stand-in for sensing_process: records each sense and detector call."""
+    """A world stand-in for sensing_process: records each tick and detector call."""
 
     def __init__(self, sc: Scenario, env: simpy.Environment) -> None:
         self.sc, self.env = sc, env
@@ -44,7 +44,7 @@ class _Recorder:
         self.calls: list[tuple[float, int, bool]] = []  # (t, vehicle, full)
         self.samples: list[tuple[float, int]] = []
 
-    def sense(self, i: int, full: bool = True):
+    def tick(self, i: int, full: bool = True):
         self.calls.append((self.env.now, i, full))
         return SimpleNamespace(points=np.array([START, START + 0.1]))
 

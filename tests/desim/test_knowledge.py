@@ -50,3 +50,21 @@ def test_beacons_are_known_until_they_time_out():
     assert known.tolist() == [True, False, True] and P[2].tolist() == [0.4, 0.8]
     _, known = k.measure(0, POS, alive, 1.6)
     assert known.tolist() == [True, False, False]  # heard 1.1 s ago: timed out
+
+
+def test_the_compiled_measurement_equals_the_list_one_bit_for_bit():
+    """measure_small (compiled noise and clamping passes) against measure_lists, with
+    noise large enough to clamp most measurements, in the square and in a triangle
+    (acute corners: the exact nearest-point fallback)."""
+    alive = np.array([True, True, False])
+    tri = "region.vertices=[[0.0, 0.1], [1.0, 0.1], [0.5, 0.5]]"
+    for sets in (["sensing.noise_sigma=0.5"], ["sensing.noise_sigma=0.9", tri]):
+        a, b = _knowledge(*sets), _knowledge(*sets)
+        for t in range(200):
+            i = t % 3
+            lists, known_l, truth_l = a.measure_lists(i, POS, alive, 0.0)
+            P, known, truth = b.measure_small(i, POS, alive, 0.0)
+            assert P.tolist() == lists and known.tolist() == known_l and truth == truth_l
+    exact = _knowledge()
+    P, known, truth = exact.measure_small(2, POS, alive, 0.0)
+    assert P is POS and known.tolist() == [True, True, True] and truth

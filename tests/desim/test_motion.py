@@ -136,8 +136,8 @@ def test_a_vehicle_that_outruns_its_cut_plan_gets_the_full_one() -> None:
     for seed in range(2, 10):
         probe = build_world(load("random", base), run_seed_sequence(seed))
         probe.env.run(until=0.15)
-        cut_now = [i for i in range(8) if probe.planner._last_path[i] is not None
-                   and probe.planner._last_path[i].partial]  # fmt: skip
+        # a cut plan is kept as the kernel's tuple (no FlowPath built for it)
+        cut_now = [i for i in range(8) if type(probe.planner._last_path[i]) is tuple]
         if not cut_now:
             continue
         v = cut_now[0]
