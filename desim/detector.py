@@ -29,7 +29,6 @@ from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
-from scipy.stats import binom
 
 __all__ = [
     "MAX_WINDOW",
@@ -37,6 +36,7 @@ __all__ = [
     "DetectorSample",
     "SignTestDetector",
     "count_decreases",
+    "lower_tail_table",
     "sign_test_pvalue",
 ]
 
@@ -88,8 +88,21 @@ def sign_test_pvalue(k, n: int):
     ka = np.asarray(k)
     if ka.dtype.kind not in "iu" or (ka < 0).any() or (ka > n).any():
         raise ValueError(f"k must be integers in [0, {n}], got {k!r}")
-    p = binom.cdf(ka, n, 0.5)
+    p = np.asarray(lower_tail_table(n))[ka]
     return float(p) if ka.ndim == 0 else np.asarray(p, dtype=float)
+
+
+def lower_tail_table(n: int) -> list[float]:
+    """P(K <= k) for K ~ Binomial(n, 1/2), k = 0..n: exact integer sums of C(n, j) over
+    2^n, each correctly rounded once (Python's int / int).  scipy's ``binom.cdf`` agrees
+    to 3e-14 (n <= 300) and costs a second of imports per process."""
+    out: list[float] = []
+    acc, c, den = 0, 1, 2**n
+    for j in range(n + 1):
+        acc += c
+        out.append(acc / den)
+        c = c * (n - j) // (j + 1)
+    return out
 
 
 def count_decreases(d, deadband: float = 0.0) -> int:
@@ -157,8 +170,8 @@ class SignTestDetector:
             raise ValueError(f"config must be a DetectorConfig, got {type(config).__name__}")
         self.config = config
         n = config.window
-        # p for each k; a table lookup keeps scipy out of the per-sample path.
-        self._table: list[float] = binom.cdf(np.arange(n + 1), n, 0.5).tolist()
+        # p for each k: a table lookup per sample.
+        self._table: list[float] = lower_tail_table(n)
         self._ring = [False] * n
         self.reset()
 
