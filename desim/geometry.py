@@ -4,8 +4,9 @@ Seed Sections II-III, docs/reading.md 3.1, 3.3. Q is a convex polygon (default t
 ``P (n, 2)`` the positions, ``I`` the active index set. All functions are pure numpy/scipy.
 
 * ``V_i(P, I)`` (eq. 1) is Q clipped by one bisector half-plane per competing generator.
-  Up to ``_SMALL_N`` active points each cell is clipped directly (compiled, nearest
-  generators first, stopping once ``||p_j - p_i|| > 2 max_{q in V} ||q - p_i||``); above,
+  Up to ``desim.sizes.DIRECT_CELLS`` active points each cell is clipped directly
+  (compiled, nearest generators first, stopping once
+  ``||p_j - p_i|| > 2 max_{q in V} ||q - p_i||``); above,
   one ``scipy.spatial.Delaunay`` of the points plus four far sentinels gives every cell as
   the circumcentres of its fan of triangles, and only cells poking out of Q are clipped
   (vectorized). Both paths label each cell edge with the generator across it, which gives
@@ -35,6 +36,7 @@ from desim import polygon as pg
 from desim.density import Density, Uniform, as_density
 from desim.kernels import poly as kpoly
 from desim.region import UNIT_SQUARE, Region, check_index, prepare
+from desim.sizes import DIRECT_CELLS
 
 __all__ = [
     "FlatCells",
@@ -53,7 +55,7 @@ __all__ = [
     "voronoi_cells",
 ]
 
-_SMALL_N = 20  # direct clipping up to this many active points (measured crossover)
+_SMALL_N = DIRECT_CELLS  # direct clipping up to this many active points (desim.sizes)
 _EMPTY = np.zeros((0, 2))
 _EMPTY.setflags(write=False)
 

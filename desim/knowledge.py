@@ -18,12 +18,10 @@ import numpy as np
 from desim.kernels.measure import noisy_clamped
 from desim.rng import Streams
 from desim.scenario import Scenario
+from desim.sizes import BEACON_TABLE_MAX
 from desim.vehicles import clamp_list, clamp_to_region, nearest_in_region
 
 __all__ = ["Knowledge"]
-
-#: Above this many vehicles the (n, n) beacon tables are not kept (memory grows as n²).
-BEACON_TABLE_MAX = 2000
 
 
 class Knowledge:

@@ -26,6 +26,8 @@ import math
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from desim.sizes import MANY_OBSTACLES
+
 __all__ = [
     "MANY_OBSTACLES",
     "MAX_FLOW_STEPS",
@@ -40,8 +42,6 @@ __all__ = [
     "eta_gradient",
     "project_goal",
 ]
-
-MANY_OBSTACLES = 8  # above this many obstacles, a numpy pre-filter picks the nearby ones
 
 
 #: Bounds of the shape parameter k.  The flow evaluates γ^k and, with many obstacles,

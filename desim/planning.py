@@ -8,7 +8,7 @@ S_i is what the sign-test detector reads.
 
 Two backends compute the same tick, chosen once per run (:func:`make_planner`):
 
-- :class:`FloatPlanner` for small fleets (``n <= desim.sensing.SMALL_FLEET``): cells
+- :class:`FloatPlanner` for small fleets (``n <= desim.sizes.SMALL_FLEET``): cells
   and obstacles on Python floats (:mod:`desim.sensing`), where numpy's per-call
   overhead was most of a tick;
 - :class:`ArrayPlanner` otherwise: the checked array functions of :mod:`desim.geometry`.
@@ -31,7 +31,8 @@ from desim.kernels.flow import CUT
 from desim.motion import plan_horizon
 from desim.navigation import project_goal
 from desim.region import separate_coincident
-from desim.sensing import SMALL_FLEET, SmallSensing
+from desim.sensing import SmallSensing
+from desim.sizes import SMALL_FLEET
 
 if TYPE_CHECKING:
     from desim.world import World

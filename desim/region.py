@@ -16,6 +16,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from desim import polygon as pg
+from desim.sizes import SCALAR_CHECKS
 
 __all__ = [
     "UNIT_SQUARE",
@@ -167,7 +168,7 @@ def _check_points(pts: np.ndarray, reg: Region, act: np.ndarray | None) -> None:
     n = len(pts)
     if n == 0:
         return
-    if n <= 8:  # plain Python beats numpy's per-call overhead here
+    if n <= SCALAR_CHECKS:  # plain Python beats numpy's per-call overhead here
         lst = pts.tolist()
         lim, edges = reg.lim, reg.edges
         for k, (x, y) in enumerate(lst):

@@ -73,7 +73,7 @@ __all__ = [
 MAX_SEED = 2**63 - 1
 #: Largest fleet.  A sensing tick measured 0.05 ms per vehicle at 10 vehicles and 0.35 ms
 #: at 1000 (cells and plans grow with the neighbours), beacon knowledge keeps n x n
-#: tables (desim.knowledge.BEACON_TABLE_MAX = 2000) and random placement is rejection
+#: tables (desim.sizes.BEACON_TABLE_MAX = 2000) and random placement is rejection
 #: sampling with up to 200 n + 1000 tries, each O(n): 25 times the largest built-in
 #: fleet (sweep `fleet-stress`, 40).
 MAX_FLEET = 1000

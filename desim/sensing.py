@@ -25,11 +25,9 @@ from desim.density import GaussianMixture, Uniform
 from desim.kernels.flow import fleet_obstacles
 from desim.kernels.poly import own_cell, uniform_moments
 from desim.region import as_region, separate_coincident
+from desim.sizes import SMALL_FLEET
 
 __all__ = ["SMALL_FLEET", "SmallSensing"]
-
-#: Fleets up to this size take the plain-Python path (geometry's own crossover).
-SMALL_FLEET = 20
 
 
 class SmallSensing:

@@ -22,6 +22,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from desim.sizes import SCALAR_MOTION
+
 #: Default rest distance (region units): a plan shorter than this leaves the vehicle at
 #: rest.  The world uses the navigation's goal tolerance ("at the goal" for the planner).
 REST = 1e-4
@@ -137,8 +139,7 @@ def step_single_integrator(
     return True
 
 
-#: Fleet size below which the motion step uses scalar Python.
-_SMALL = 12
+_SMALL = SCALAR_MOTION  # up to this many moving vehicles: scalar Python (desim.sizes)
 
 
 def advance_single_integrator(

@@ -10,7 +10,7 @@ Inputs are not checked here: :mod:`desim.geometry`, :mod:`desim.density` and
   cells (the semi-analytic method of :class:`desim.density.GaussianMixture`).
 * :mod:`desim.kernels.poly` - bounded Voronoi cells of few generators by half-plane
   clipping and their exact uniform moments (eq. 1-2), for fleets up to
-  ``desim.sensing.SMALL_FLEET``.
+  ``desim.sizes.SMALL_FLEET``.
 
 Compiled code is cached on disk (``cache=True``: ``__pycache__`` beside the sources,
 else numba's user-wide cache directory, else ``NUMBA_CACHE_DIR`` when set); the first
