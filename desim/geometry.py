@@ -30,7 +30,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.spatial import cKDTree
 
 from desim import polygon as pg
 from desim.density import Density, Uniform, as_density
@@ -72,6 +71,8 @@ def clip_cell(px: float, py: float, cand: list[tuple[float, int]], P: list, reg:
 
 def _cells_knn(pts: np.ndarray, reg: Region, act: np.ndarray) -> list[Poly]:
     """Robust fallback: Python clipping against k nearest neighbours (k doubled as needed)."""
+    from scipy.spatial import cKDTree  # lazily: scipy.spatial costs ~0.3 s of CPU per process
+
     sub = pts[act]
     tree = cKDTree(sub)
     P = pts.tolist()

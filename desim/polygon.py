@@ -24,7 +24,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial import Delaunay, QhullError
 
 __all__ = [
     "Degenerate",
@@ -358,6 +357,9 @@ def voronoi_flat(
     m = len(X)
     sent = radius * np.array([[1.0, 0.3], [-0.3, 1.0], [-1.0, -0.3], [0.3, -1.0]])
     X = np.vstack([X, sent])
+    # lazily: scipy.spatial costs ~0.3 s of CPU per process
+    from scipy.spatial import Delaunay, QhullError
+
     try:
         tri = Delaunay(X)
     except QhullError as exc:

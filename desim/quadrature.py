@@ -14,7 +14,6 @@ from collections.abc import Callable
 from functools import lru_cache
 
 import numpy as np
-from scipy.special import roots_jacobi
 
 from desim.polygon import next_index
 
@@ -37,6 +36,8 @@ def subdivided_rule(m: int) -> tuple[np.ndarray, np.ndarray]:
     Stroud's conical product rule (Gauss-Jacobi x Gauss-Legendre) on each of the m²
     congruent sub-triangles of the reference triangle.
     """
+    from scipy.special import roots_jacobi  # lazily: scipy.special costs ~0.1 s per process
+
     gj_x, gj_w = roots_jacobi(TRI_P, 1.0, 0.0)  # weight (1 - x) on [-1, 1]
     gl_x, gl_w = np.polynomial.legendre.leggauss(TRI_P)
     u = 0.5 * (gj_x + 1.0)

@@ -13,7 +13,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from desim import polygon as pg
 from desim.sizes import SCALAR_CHECKS
@@ -209,6 +208,8 @@ def _coincident(P: np.ndarray, tol: float) -> tuple[int, int] | None:
     order = np.argsort(P[:, 0], kind="stable")
     close = np.diff(P[order, 0]) <= tol
     cand = np.unique(np.concatenate([order[:-1][close], order[1:][close]]))
+    from scipy.spatial import cKDTree  # lazily: scipy.spatial costs ~0.3 s of CPU per process
+
     for a, b in sorted(cKDTree(P[cand]).query_pairs(tol)):
         return int(cand[a]), int(cand[b])
     return None

@@ -18,12 +18,14 @@ each becomes in a shard (:func:`arrow_schema`; pandas' ``string`` is Arrow's
 from __future__ import annotations
 
 import json
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import pandas as pd
 import pyarrow as pa
 
 from desim.network import FINAL_FATES
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = [
     "DETECTOR_COLUMNS",
@@ -193,6 +195,8 @@ def arrow_schema(table: str) -> pa.Schema:
 
 def empty(table: str) -> pd.DataFrame:
     """An empty frame of ``table`` with its fixed columns and dtypes."""
+    import pandas as pd  # lazily: a sweep worker starts without pandas
+
     return pd.DataFrame({c: pd.Series(dtype=t) for c, t in columns(table).items()})
 
 

@@ -15,10 +15,9 @@ agents and by the exhaustive :func:`explore`.
 - :mod:`protocol.diagram`: Figure 2 drawn from the tables (mermaid / dot).
 """
 
-from protocol.checker import explore, replay
+from typing import TYPE_CHECKING, Any
+
 from protocol.config import ProtocolConfig
-from protocol.counterexample import CheckReport, Counterexample, TraceStep
-from protocol.diagram import render
 from protocol.fsm import HARDENED, PAPER, ROBUST, VARIANTS, Variant
 from protocol.invariants import Monitor, Violation
 from protocol.machine import (
@@ -53,6 +52,35 @@ from protocol.messages import (
     event_kind,
 )
 from protocol.properties import CHECKED, MONITORED, PROPERTIES, Property
+
+if TYPE_CHECKING:
+    from protocol.checker import explore, replay
+    from protocol.counterexample import CheckReport, Counterexample, TraceStep
+    from protocol.diagram import render
+
+# The exhaustive checker, its reports and the diagrams import networkx (a tenth of a
+# second): loaded on first use, so the simulator's workers, which only step the
+# machine, do not pay for them.
+_LAZY = {
+    "explore": "protocol.checker",
+    "replay": "protocol.checker",
+    "CheckReport": "protocol.counterexample",
+    "Counterexample": "protocol.counterexample",
+    "TraceStep": "protocol.counterexample",
+    "render": "protocol.diagram",
+}
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'protocol' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "CHECKED",

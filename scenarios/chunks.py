@@ -17,15 +17,16 @@ import threading
 import time
 import traceback
 from dataclasses import dataclass
-from typing import Any
-
-import pandas as pd
+from typing import TYPE_CHECKING, Any
 
 from desim.dataset import code_version
 from desim.tables import TABLES, empty, runs_table
 from scenarios.dataset import encode_table
 from scenarios.plan import PlannedRun
 from scenarios.sweep import build_scenario
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = [
     "ChunkOutput",
@@ -134,6 +135,8 @@ def run_chunk(task: ChunkTask) -> ChunkOutput:
     """Run one chunk's runs in order and encode its shard (the worker's whole job)."""
     t0 = time.perf_counter()
     rows: list[dict[str, Any]] = []
+    import pandas as pd  # lazily: a sweep worker starts without pandas
+
     parts: dict[str, list[pd.DataFrame]] = {t: [] for t in TABLES if t != "runs"}
     for pr in task.runs:
         row, tables = _run_one(task, pr)

@@ -20,13 +20,15 @@ import os
 import re
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
 from desim.dataset import MANIFEST_DIR, TABLES, WriteFailed, code_version, manifest_for
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = [
     "TABLES",
@@ -81,6 +83,8 @@ def encode_table(table: pd.DataFrame | pa.Table) -> bytes:
     Sweep workers encode where they ran (compression then runs in parallel, and a remote
     Dask worker needs no shared file system); the driver only writes the bytes.
     """
+    import pandas as pd  # lazily: a sweep worker starts without pandas
+
     if isinstance(table, pd.DataFrame):
         table = pa.Table.from_pandas(table, preserve_index=False)
     # Measured on the Figure 5 sweep: byte-stream-split floats compress ~20% better

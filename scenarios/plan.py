@@ -16,16 +16,18 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
 
 from desim.rng import STREAM_IDS
 from desim.scenario import Scenario
 from scenarios.loader import ScenarioError, apply_overrides, load_dict, read_source
 from scenarios.swarm import draw_swarm
 from scenarios.sweep import SweepError, SweepSpec, build_scenario
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = [
     "CHUNK_TARGET_S",
@@ -101,6 +103,8 @@ class Plan:
 
     def frame(self) -> pd.DataFrame:
         """The plan as the ``plan.parquet`` table (one row per run)."""
+        import pandas as pd  # lazily: a sweep worker starts without pandas
+
         return pd.DataFrame(
             {
                 "run_id": pd.Series([r.run_id for r in self.runs], dtype="int64"),
