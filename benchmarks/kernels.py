@@ -10,7 +10,8 @@ average is printed beside each block.
   Python reference (``tests/desim/kernels_reference.py``, the code as it was) on the same
   inputs: Gaussian mass and first moment of one cell (the sensing tick of fig5-swarm),
   the batched Gaussian moments of a tessellation, one vehicle's cell and uniform
-  centroid among three (corridor-swarm's tick);
+  centroid among three (corridor-swarm's tick), one flow path among 2 peers and among
+  60 discs (``tests/desim/flow_reference.py``);
 * per run: CPU seconds per run (warm, imports and compilation excluded) of the first
   ``--runs`` runs of ``fig5-swarm`` and ``corridor-swarm``, in subprocesses on this
   worktree and on ``--baseline`` (default: the last commit before ``desim/kernels``,
@@ -18,7 +19,8 @@ average is printed beside each block.
   projected wall time of 10,000 runs on 2 workers is ``CPU/run x 10,000 / 2 / 0.9``
   (the parallel efficiency benchmarks/sweep.py measures, >= 0.9 here);
 * start-up: CPU of the first kernel calls in a fresh process with an empty numba cache
-  (compilation) and again with the cache filled (load).
+  (compilation) and again with the cache filled (load); benchmarks/startup.py measures
+  a worker's whole start-up against ``python -c pass``.
 """
 
 from __future__ import annotations
@@ -39,12 +41,15 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from desim.density import GaussianMixture  # noqa: E402
+from desim.flow import flow_core, region_edges  # noqa: E402
 from desim.geometry import voronoi_cells  # noqa: E402
 from desim.kernels import poly  # noqa: E402
+from desim.navigation import NavigationConfig, convex_polygon  # noqa: E402
 from desim.region import as_region  # noqa: E402
+from tests.desim import flow_reference as fref  # noqa: E402
 from tests.desim import kernels_reference as ref  # noqa: E402
 
-BASELINE = "f8f9557"  # the engine before desim/kernels
+BASELINE = "19c842e"  # the engine before the compiled flow path (f8f9557: before kernels)
 FIG5 = GaussianMixture([1.0, 1.0], [[0.25, 0.75], [0.78, 0.22]], [[[0.012, 0.0], [0.0, 0.012]]] * 2)
 
 
@@ -110,6 +115,28 @@ def kernels(reps: int) -> None:
 
     row("own cell + uniform centroid, 3 vehicles", per_call(compiled, reps // 10) / 100,
         per_call(python, reps // 10) / 100)  # fmt: skip
+    flows(rng, reps)
+
+
+def flows(rng: np.random.Generator, reps: int) -> None:
+    """The flow path of one tick: 2 peers in the corridor (corridor-swarm), 60 discs."""
+    cfg = NavigationConfig()
+    corridor = [[0.0, 0.0], [3.0, 0.0], [3.0, 1.0], [0.0, 1.0]]
+    edges, edges_ref = region_edges(corridor), fref.edges_ref(convex_polygon(corridor))
+    for o, label in ((2, "flow path, 2 peers in a corridor"), (60, "flow path, 60 discs")):
+        cases = []
+        for _ in range(50):
+            s = rng.random(2) * [3.0, 1.0]
+            g = np.clip(s + rng.normal(0.0, 0.15, 2), 0.01, [2.99, 0.99])
+            c = rng.random((o, 2)) * [3.0, 1.0]
+            c = c[np.hypot(*(c - s).T) > 0.06]
+            cases.append((s.tolist(), g.tolist(), c, np.full(len(c), 0.04)))
+        r = max(2, reps // 50)
+        t_new = per_call(lambda cs=cases: [flow_core(*s, *g, c, q, cfg, edges)
+                                           for s, g, c, q in cs], r) / len(cases)  # fmt: skip
+        t_old = per_call(lambda cs=cases: [fref.flow_core_ref(*s, *g, c, q, cfg, edges_ref)
+                                           for s, g, c, q in cs], r) / len(cases)  # fmt: skip
+        row(label, t_new, t_old)
 
 
 _RUNS = """
@@ -180,6 +207,9 @@ P = np.array([[0.2, 0.2], [0.7, 0.6]])
 v, _, _ = poly.own_cell(P, np.ones(2, bool), 0, reg.verts, reg.labels, reg.tol, 0.0)
 poly.uniform_moments(v, 0.2, 0.2)
 poly.cells_flat(P, np.arange(2), reg.verts, reg.labels, reg.tol)
+from desim.flow import flow_path
+from desim.navigation import NavigationConfig
+flow_path([0.1, 0.1], [0.9, 0.9], [[0.5, 0.5]], [0.1], NavigationConfig(), sq)
 print(t1 - t0, time.process_time() - t1)
 """
 
