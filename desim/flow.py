@@ -177,15 +177,39 @@ def flow_arrays(sx, sy, gx, gy, c, rho, config, poly, horizon=math.inf):
 
     Arguments as in :func:`flow_core`, with ``c`` a float array (o, 2) and ``rho`` (o,).
     """
+    _, k, d, lam, step, tol, max_steps = _params(config)
     return _k.flow(
-        float(sx), float(sy), float(gx), float(gy), c, rho, config.k, config.d,
-        _lam(config.d), config.step, config.goal_tolerance, config.max_steps,
+        float(sx), float(sy), float(gx), float(gy), c, rho, k, d, lam, step, tol, max_steps,
         _NO_REGION if poly is None else poly, len(rho) > MANY_OBSTACLES, horizon * horizon,
     )  # fmt: skip
 
 
-def _lam(d: float) -> float:
-    return (1.0 + d**4) / d**4
+_last_params: tuple = (None,)
+
+
+def _params(config: NavigationConfig) -> tuple:
+    """The kernel's scalars of ``config``; the engine passes one config per run, so the
+    last one is remembered (pydantic attribute reads cost more than the kernel call)."""
+    global _last_params
+    p = _last_params
+    if p[0] is not config:
+        d = config.d
+        lam = (1.0 + d**4) / d**4  # here, not in numba: its d**4 multiplies, pow rounds once
+        p = (config, config.k, d, lam, config.step, config.goal_tolerance, config.max_steps)
+        _last_params = p
+    return p
+
+
+_new = object.__new__
+
+
+def _make(points, length, end, converged, stalled, steps, goal, partial) -> FlowPath:
+    # FlowPath is a frozen dataclass, whose __init__ sets every field through
+    # object.__setattr__ (1.5 us a path, per tick); filling __dict__ at once is the same.
+    p = _new(FlowPath)
+    p.__dict__.update(points=points, length=length, end=end, converged=converged,
+                      stalled=stalled, steps=steps, goal=goal, partial=partial)  # fmt: skip
+    return p
 
 
 def as_flow_path(res: tuple, tol: float) -> FlowPath:
@@ -194,11 +218,12 @@ def as_flow_path(res: tuple, tol: float) -> FlowPath:
     pts.flags.writeable = False
     end = pts[-1]
     if status == _k.CUT:
-        return FlowPath(pts, length, end, False, False, steps, None, partial=True)
-    conv = math.hypot(end[0] - gx, end[1] - gy) <= tol
+        return _make(pts, length, end, False, False, steps, None, True)
+    ex, ey = end.tolist()
+    conv = math.hypot(ex - gx, ey - gy) <= tol
     goal = np.array([gx, gy])
     goal.flags.writeable = False
-    return FlowPath(pts, length, end, conv, status == _k.STALLED and not conv, steps, goal)
+    return _make(pts, length, end, conv, status == _k.STALLED and not conv, steps, goal, False)
 
 
 def flow_core(sx, sy, gx, gy, c, rho, config, poly, tuples=None, horizon=math.inf) -> FlowPath:

@@ -23,7 +23,7 @@ import numpy as np
 
 from desim.density import GaussianMixture, Uniform
 from desim.kernels.flow import fleet_obstacles
-from desim.kernels.poly import own_cell, uniform_moments
+from desim.kernels.poly import own_cell, own_centroid_uniform
 from desim.region import as_region, separate_coincident
 from desim.sizes import SMALL_FLEET
 
@@ -81,27 +81,25 @@ class SmallSensing:
         (:func:`desim.region.separate_coincident`).
         """
         Pa = np.asarray(P, dtype=float)
+        ka = np.asarray(known, dtype=bool)
+        if self._uniform:  # the whole centroid in one compiled call
+            cx, cy, clash = own_centroid_uniform(Pa, ka, i, self._verts, self._labels,
+                                                 self._tol, self._tol2)  # fmt: skip
+            return self._centroid_apart(P, i, known) if clash >= 0 else (cx, cy)
         px, py = Pa[i].tolist()
-        verts, _, clash = own_cell(Pa, np.asarray(known, dtype=bool), i,
-                                   self._verts, self._labels, self._tol, self._tol2)  # fmt: skip
+        verts, _, clash = own_cell(Pa, ka, i, self._verts, self._labels, self._tol, self._tol2)
         if clash >= 0:
             return self._centroid_apart(P, i, known)
         if len(verts) < 3:
             return px, py
-        if self._uniform:
-            a, fx, fy, _ = uniform_moments(verts, px, py)
-            if not a > 0.0:
-                return px, py
-            cx, cy = px + fx / a, py + fy / a
+        if self._gauss is not None:
+            mass, fx, fy = self._gauss.mass_first(verts)
         else:
-            if self._gauss is not None:
-                mass, fx, fy = self._gauss.mass_first(verts)
-            else:
-                mass, first, _ = self._density.moments(verts)
-                fx, fy = float(first[0]), float(first[1])
-            if not mass > 0.0:
-                return px, py
-            cx, cy = fx / mass, fy / mass
+            mass, first, _ = self._density.moments(verts)
+            fx, fy = float(first[0]), float(first[1])
+        if not mass > 0.0:
+            return px, py
+        cx, cy = fx / mass, fy / mass
         if not (math.isfinite(cx) and math.isfinite(cy)):
             return px, py
         return cx, cy

@@ -21,7 +21,7 @@ import numpy as np
 
 from desim.kernels import jit
 
-__all__ = ["cell", "cells_flat", "own_cell", "uniform_moments"]
+__all__ = ["cell", "cells_flat", "own_cell", "own_centroid_uniform", "uniform_moments"]
 
 
 @jit
@@ -205,3 +205,24 @@ def uniform_moments(verts, px, py):
         s2 += c * (x0 * x0 + x0 * x1 + x1 * x1 + y0 * y0 + y0 * y1 + y1 * y1)
         x0, y0 = x1, y1
     return 0.5 * a, fx / 6.0, fy / 6.0, s2 / 12.0
+
+
+@jit
+def own_centroid_uniform(P, known, i, region, rlab, tol, tol2):
+    """Centroid of vehicle i's own cell under a uniform density (its sensing tick, eq. 3):
+    :func:`own_cell` then :func:`uniform_moments` in one call (no array returned).
+
+    Returns ``(cx, cy, clash)``: ``P[i]`` itself for an empty or degenerate cell, and
+    for a clash (``clash >= 0``, the caller separates the generators first).
+    """
+    px, py = P[i, 0], P[i, 1]
+    verts, _, clash = own_cell(P, known, i, region, rlab, tol, tol2)
+    if clash >= 0 or verts.shape[0] < 3:
+        return px, py, clash
+    a, fx, fy, _ = uniform_moments(verts, px, py)
+    if not a > 0.0:
+        return px, py, -1
+    cx, cy = px + fx / a, py + fy / a
+    if not (math.isfinite(cx) and math.isfinite(cy)):
+        return px, py, -1
+    return cx, cy, -1
