@@ -50,6 +50,7 @@ __all__ = [
     "neighbours",
     "project_outside_discs",
     "tessellate",
+    "tessellate_valid",
     "voronoi_cell",
     "voronoi_cells",
 ]
@@ -289,7 +290,17 @@ def tessellate(
     This is the engine's hot path; see ``benchmarks/geometry.py`` for timings.
     """
     pts, reg, act = prepare(points, region, active)
-    dens = as_density(density)
+    return tessellate_valid(pts, reg, as_density(density), act)
+
+
+def tessellate_valid(pts: np.ndarray, reg: Region, dens: Density, act: np.ndarray) -> Tessellation:
+    """:func:`tessellate` on inputs already valid: ``pts (n, 2)`` finite and inside Q, no
+    two of ``act`` (sorted int64 indices) coincident, ``reg`` and ``dens`` prepared.
+
+    The engine's per-sample entry (desim.world.World.tessellation): its positions are
+    clamped into Q and separated when they coincide, so checking them again at every
+    recorded sample was a fifth of the tessellation's cost.
+    """
     n = len(pts)
     mass = np.zeros(n)
     centroid = np.full((n, 2), np.nan)

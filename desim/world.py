@@ -16,12 +16,12 @@ import simpy
 
 from desim.detector import DetectorSample, SignTestDetector
 from desim.flow import FlowPath
-from desim.geometry import Tessellation, tessellate
+from desim.geometry import Tessellation, tessellate_valid
 from desim.knowledge import Knowledge
 from desim.motion import FleetMotion
 from desim.planning import Planner, make_planner
 from desim.recording import Recorder
-from desim.region import separate_coincident
+from desim.region import as_region, separate_coincident
 from desim.rng import Streams
 from desim.scenario import Scenario
 from desim.vehicles import Plans
@@ -95,6 +95,7 @@ class World:
         self.region = scenario.region.array()
         self.normals, self.offsets = _halfplanes(self.region)
         self.density = scenario.density.build()
+        self._reg = as_region(self.region)  # validated once: the tessellation trusts it
         self.obst_c = np.array([o.center for o in scenario.obstacles], float).reshape(-1, 2)
         self.obst_r = np.array([o.radius for o in scenario.obstacles], float)
         init = streams.get("initial")
@@ -216,7 +217,7 @@ class World:
             # Vehicles that did not know of each other may meet (beacon knowledge):
             # their cell is split between them rather than refused.
             P = separate_coincident(self.pos, self.region, active)
-            self._tess = (key, tessellate(P, self.region, self.density, active))
+            self._tess = (key, tessellate_valid(P, self._reg, self.density, active))
         return self._tess[1]
 
     # ------------------------------------------------------------------ sensing
