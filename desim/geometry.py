@@ -4,8 +4,9 @@ Seed Sections II-III, docs/reading.md 3.1, 3.3. Q is a convex polygon (default t
 ``P (n, 2)`` the positions, ``I`` the active index set. All functions are pure numpy/scipy.
 
 * ``V_i(P, I)`` (eq. 1) is Q clipped by one bisector half-plane per competing generator.
-  Up to ``_SMALL_N`` active points each cell is clipped directly (compiled, nearest
-  generators first, stopping once ``||p_j - p_i|| > 2 max_{q in V} ||q - p_i||``); above,
+  Up to ``desim.sizes.DIRECT_CELLS`` active points each cell is clipped directly
+  (compiled, nearest generators first, stopping once
+  ``||p_j - p_i|| > 2 max_{q in V} ||q - p_i||``); above,
   one ``scipy.spatial.Delaunay`` of the points plus four far sentinels gives every cell as
   the circumcentres of its fan of triangles, and only cells poking out of Q are clipped
   (vectorized). Both paths label each cell edge with the generator across it, which gives
@@ -29,12 +30,12 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.spatial import cKDTree
 
 from desim import polygon as pg
 from desim.density import Density, Uniform, as_density
 from desim.kernels import poly as kpoly
 from desim.region import UNIT_SQUARE, Region, check_index, prepare
+from desim.sizes import DIRECT_CELLS
 
 __all__ = [
     "FlatCells",
@@ -49,11 +50,12 @@ __all__ = [
     "neighbours",
     "project_outside_discs",
     "tessellate",
+    "tessellate_valid",
     "voronoi_cell",
     "voronoi_cells",
 ]
 
-_SMALL_N = 20  # direct clipping up to this many active points (measured crossover)
+_SMALL_N = DIRECT_CELLS  # direct clipping up to this many active points (desim.sizes)
 _EMPTY = np.zeros((0, 2))
 _EMPTY.setflags(write=False)
 
@@ -70,6 +72,8 @@ def clip_cell(px: float, py: float, cand: list[tuple[float, int]], P: list, reg:
 
 def _cells_knn(pts: np.ndarray, reg: Region, act: np.ndarray) -> list[Poly]:
     """Robust fallback: Python clipping against k nearest neighbours (k doubled as needed)."""
+    from scipy.spatial import cKDTree  # lazily: scipy.spatial costs ~0.3 s of CPU per process
+
     sub = pts[act]
     tree = cKDTree(sub)
     P = pts.tolist()
@@ -286,7 +290,17 @@ def tessellate(
     This is the engine's hot path; see ``benchmarks/geometry.py`` for timings.
     """
     pts, reg, act = prepare(points, region, active)
-    dens = as_density(density)
+    return tessellate_valid(pts, reg, as_density(density), act)
+
+
+def tessellate_valid(pts: np.ndarray, reg: Region, dens: Density, act: np.ndarray) -> Tessellation:
+    """:func:`tessellate` on inputs already valid: ``pts (n, 2)`` finite and inside Q, no
+    two of ``act`` (sorted int64 indices) coincident, ``reg`` and ``dens`` prepared.
+
+    The engine's per-sample entry (desim.world.World.tessellation): its positions are
+    clamped into Q and separated when they coincide, so checking them again at every
+    recorded sample was a fifth of the tessellation's cost.
+    """
     n = len(pts)
     mass = np.zeros(n)
     centroid = np.full((n, 2), np.nan)

@@ -16,12 +16,12 @@ import simpy
 
 from desim.detector import DetectorSample
 from desim.flow import FlowPath
-from desim.geometry import Tessellation, tessellate
+from desim.geometry import Tessellation, tessellate_valid
 from desim.knowledge import Knowledge
 from desim.motion import FleetMotion
 from desim.planning import Planner, make_planner
 from desim.recording import Recorder
-from desim.region import separate_coincident
+from desim.region import as_region, separate_coincident
 from desim.rng import Streams
 from desim.scenario import Scenario
 from desim.selfmotion import commanded_displacement, make_detector
@@ -96,6 +96,7 @@ class World:
         self.region = scenario.region.array()
         self.normals, self.offsets = _halfplanes(self.region)
         self.density = scenario.density.build()
+        self._reg = as_region(self.region)  # validated once: the tessellation trusts it
         self.obst_c = np.array([o.center for o in scenario.obstacles], float).reshape(-1, 2)
         self.obst_r = np.array([o.radius for o in scenario.obstacles], float)
         init = streams.get("initial")
@@ -202,6 +203,10 @@ class World:
         """:meth:`measure` as Python lists (small fleets), and whether P is the truth."""
         return self.knowledge.measure_lists(i, self.pos, self.alive, self.env.now)
 
+    def measure_small(self, i: int) -> tuple[np.ndarray, np.ndarray, bool]:
+        """:meth:`measure_lists` as arrays (:meth:`desim.knowledge.Knowledge.measure_small`)."""
+        return self.knowledge.measure_small(i, self.pos, self.alive, self.env.now)
+
     def tessellation(self) -> Tessellation:
         """Cells, centroids and costs of the true positions of live vehicles (cached)."""
         self.sync()
@@ -213,13 +218,17 @@ class World:
             # Vehicles that did not know of each other may meet (beacon knowledge):
             # their cell is split between them rather than refused.
             P = separate_coincident(self.pos, self.region, active)
-            self._tess = (key, tessellate(P, self.region, self.density, active))
+            self._tess = (key, tessellate_valid(P, self._reg, self.density, active))
         return self._tess[1]
 
     # ------------------------------------------------------------------ sensing
     def sense(self, i: int, full: bool = True) -> FlowPath:
         """Sensing tick of vehicle i: measure, goal, replan (:mod:`desim.planning`)."""
         return self.planner.sense(i, full)
+
+    def tick(self, i: int, full: bool = True) -> FlowPath | None:
+        """:meth:`sense` without building a FlowPath for a cut plan (None then)."""
+        return self.planner.tick(i, full)
 
     def use_planner(self, planner: Planner) -> None:
         """Plan with ``planner`` from now on (the backend is chosen once, at creation)."""
