@@ -62,6 +62,10 @@ def initial_positions(scenario: Scenario, rng: np.random.Generator) -> np.ndarra
     centres = np.array([o.center for o in scenario.obstacles], float).reshape(-1, 2)
     radii = np.array([o.radius for o in scenario.obstacles], float)
     pts: list[np.ndarray] = []
+    # Kept points by grid cell (side a little over sep): every point closer than sep to
+    # a candidate lies in its 3 x 3 cells, so each try looks at a few points, not all.
+    side = 1.01 * sep
+    grid: dict[tuple[int, int], list[int]] = {}
     tries = 0
     while len(pts) < n:
         tries += 1
@@ -75,8 +79,12 @@ def initial_positions(scenario: Scenario, rng: np.random.Generator) -> np.ndarra
             continue
         if len(radii) and np.any(np.hypot(*(centres - q).T) <= radii + fleet.radius + 1e-9):
             continue
-        if pts and np.min(np.hypot(*(np.asarray(pts) - q).T)) < sep:
+        gx, gy = int((q[0] - lo[0]) // side), int((q[1] - lo[1]) // side)
+        near = [k for a in (gx - 1, gx, gx + 1) for b in (gy - 1, gy, gy + 1)
+                for k in grid.get((a, b), ())]  # fmt: skip
+        if near and np.min(np.hypot(*(np.asarray([pts[k] for k in near]) - q).T)) < sep:
             continue
+        grid.setdefault((gx, gy), []).append(len(pts))
         pts.append(q)
     return np.asarray(pts)
 
