@@ -31,6 +31,7 @@ from desim.motion import plan_horizon
 from desim.navigation import MANY_OBSTACLES, project_goal
 from desim.region import separate_coincident
 from desim.sensing import SMALL_FLEET, SmallSensing
+from desim.spatial import FleetIndex, reachable_vehicles
 
 if TYPE_CHECKING:
     from desim.world import World
@@ -134,26 +135,76 @@ class Planner:
 
 
 class ArrayPlanner(Planner):
-    """The tick on numpy arrays and the checked functions of :mod:`desim.geometry`."""
+    """The tick on numpy arrays and the checked functions of :mod:`desim.geometry`.
+
+    With the true positions as knowledge (oracle, no noise) nothing of size n is built
+    per tick: the centroid comes from the shared tessellation and the other vehicles as
+    obstacles from a k-d tree of the live fleet, shared as well (:mod:`desim.spatial`),
+    so a tick of the whole fleet is O(n log n), not O(n²).
+    """
+
+    def __init__(self, world: World) -> None:
+        super().__init__(world)
+        self.truth = self.exact  # knowledge is the true positions
+        self.index = FleetIndex()
 
     def plan(self, i: int, horizon: float = math.inf) -> FlowPath:
         w = self.w
-        P, known = w.measure(i)
-        centroid = self.centroid_of(i, P, known)
+        if self.truth and w.alive[i]:
+            # What measure() would give: P = the truth, known = the live set (and i).
+            P, known = w.pos, None
+            centroid = self._shared_centroid(i, P)
+        else:
+            P, known = w.measure(i)
+            centroid = self.centroid_of(i, P, known)
         r = w.sc.fleet.radius
         goal = project_goal(centroid, w.obst_c, w.obst_r + r) if len(w.obst_r) else centroid
         w.goal[i] = goal
         wp = w.waypoint[i]
         target = goal if wp is None else wp
         w.target[i] = target
-        centres, radii = self.obstacles_for(i, P, known)
-        c, rho = np.asarray(centres, float).reshape(-1, 2), np.asarray(radii, float)
         sx, sy, tx, ty = P[i].tolist() + target.tolist()
+        if known is None:
+            c, rho = self.indexed_obstacles(i, (sx, sy), (tx, ty))
+        else:
+            centres, radii = self.obstacles_for(i, P, known)
+            c, rho = np.asarray(centres, float).reshape(-1, 2), np.asarray(radii, float)
         self._flow_args[i] = (sx, sy, tx, ty, c, rho, None)
         path = flow_core(sx, sy, tx, ty, c, rho, w.sc.navigation, self.edges,
                          horizon=horizon)  # fmt: skip
         self._adopt(i, path, wp is not None, *goal.tolist())
         return path
+
+    def _shared_centroid(self, i: int, P: np.ndarray) -> np.ndarray:
+        """:meth:`centroid_of` for a live vehicle that knows the truth: its shared cell."""
+        c = self.w.tessellation().centroid[i]
+        if not np.all(np.isfinite(c)):
+            c = P[i]  # an empty cell, as in centroid_of
+        return np.array(c, dtype=float)
+
+    def indexed_obstacles(self, i: int, start, goal) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`obstacles_for` with the truth as knowledge, from the shared index.
+
+        The discs the flow can reach (:func:`desim.spatial.reachable_vehicles`) instead of
+        every live vehicle: the flow keeps the same ones, so the plan is the same.
+        """
+        w = self.w
+        r = w.sc.fleet.radius
+        alive = w.alive
+        others = int(np.count_nonzero(alive)) - bool(alive[i])
+        ids = None
+        if others + len(w.obst_r) > MANY_OBSTACLES:
+            self.index.update((w.version, alive.tobytes()), w.pos, alive)
+            static_r = w.obst_r + r
+            ids = reachable_vehicles(self.index, w.pos, i, start, goal, 2 * r, w.obst_c,
+                                     static_r, w.sc.navigation)  # fmt: skip
+        if ids is None:
+            known = alive.copy()
+            known[i] = True
+            return self.obstacles_for(i, w.pos, known)
+        centres = np.concatenate([w.pos[ids], w.obst_c])
+        radii = np.concatenate([np.full(len(ids), 2 * r), static_r])
+        return centres, radii
 
     def centroid_of(self, i: int, P: np.ndarray, known: np.ndarray) -> np.ndarray:
         """Centroid of V_i as vehicle i computes it from its knowledge (seed II.C)."""
