@@ -42,7 +42,7 @@ __all__ = [
 
 
 #: Largest window N.  Each vehicle keeps an (N + 1)-entry p-value table and an N-entry
-#: ring (MAX_FLEET x 10^4 floats: 80 MB); p >= 2^-N underflows to 0 beyond N ~ 1074
+#: ring (10^3 vehicles x 10^4 floats: 80 MB); p >= 2^-N underflows to 0 beyond N ~ 1074
 #: already, and 10^4 samples at the seed's 0.2 s period are 33 minutes of run.
 MAX_WINDOW = 10_000
 

@@ -71,12 +71,12 @@ __all__ = [
 #: in int64 columns (the `runs` table's ``seed``, ``plan.parquet``'s ``seed``): a larger
 #: one would fail only when the first table is written, after the run.
 MAX_SEED = 2**63 - 1
-#: Largest fleet.  A sensing tick measured 0.05 ms per vehicle at 10 vehicles and 0.35 ms
-#: at 1000 (cells and plans grow with the neighbours), beacon knowledge keeps n x n
-#: tables (desim.knowledge.BEACON_TABLE_MAX = 2000) and random placement is rejection
-#: sampling with up to 200 n + 1000 tries, each O(n): 25 times the largest built-in
-#: fleet (sweep `fleet-stress`, 40).
-MAX_FLEET = 1000
+#: Largest fleet.  Every per-vehicle step of a tick is local (the planner's obstacles come
+#: from a spatial index shared by the fleet, random placement from a grid of cells), so
+#: the work grows linearly with the fleet at a fixed density of vehicles
+#: (``benchmarks/engine.py``); the bound keeps one run's tables in memory (10^4 vehicles:
+#: under 2 GB).  Beacon knowledge keeps n x n tables, bounded by MAX_EVENTS' beacon copies.
+MAX_FLEET = 10_000
 #: Largest number of static obstacles: every plan filters all of them (desim.flow) and
 #: every tick projects the goal off each (desim.navigation.project_goal).
 MAX_OBSTACLES = 1000
