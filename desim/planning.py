@@ -147,6 +147,9 @@ class ArrayPlanner(Planner):
         super().__init__(world)
         self.truth = self.exact  # knowledge is the true positions
         self.index = FleetIndex()
+        r = world.sc.fleet.radius
+        c, rho = world.obst_c.tolist(), (world.obst_r + r).tolist()
+        self.static = [(x, y, p) for (x, y), p in zip(c, rho, strict=True)]
 
     def plan(self, i: int, horizon: float = math.inf) -> FlowPath:
         w = self.w
@@ -195,15 +198,14 @@ class ArrayPlanner(Planner):
         ids = None
         if others + len(w.obst_r) > MANY_OBSTACLES:
             self.index.update((w.version, alive.tobytes()), w.pos, alive)
-            static_r = w.obst_r + r
-            ids = reachable_vehicles(self.index, w.pos, i, start, goal, 2 * r, w.obst_c,
-                                     static_r, w.sc.navigation)  # fmt: skip
+            ids = reachable_vehicles(self.index, w.pos, i, start, goal, 2 * r, self.static,
+                                     w.sc.navigation)  # fmt: skip
         if ids is None:
             known = alive.copy()
             known[i] = True
             return self.obstacles_for(i, w.pos, known)
         centres = np.concatenate([w.pos[ids], w.obst_c])
-        radii = np.concatenate([np.full(len(ids), 2 * r), static_r])
+        radii = np.concatenate([np.full(len(ids), 2 * r), w.obst_r + r])
         return centres, radii
 
     def centroid_of(self, i: int, P: np.ndarray, known: np.ndarray) -> np.ndarray:

@@ -17,6 +17,8 @@ Pure: numpy and scipy, no SimPy.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -63,51 +65,65 @@ class FleetIndex:
         return self.ids[np.atleast_1d(idx)]
 
 
-def _eta_radius(sx, sy, gx, gy, c, rho, k, d) -> float | None:
+def _eta_radius(sx, sy, gx, gy, obs, k, d) -> float | None:
     """Radius around the goal that the -∇η flow from the start cannot leave.
 
-    The arithmetic of ``desim.flow._reachable`` on the discs ``c, rho`` that include
-    every zone met at the start; None where that filter keeps everything.
+    The bound of ``desim.flow._reachable`` from the discs ``obs`` = (x, y, ρ) that
+    include every zone met at the start, on floats and a little wider (rounding differs
+    from the filter's numpy form; a wider radius only passes more discs).  None where
+    that filter keeps everything: a start in collision, or η^k at the start near 1.
     """
-    r = np.hypot(c[:, 0] - sx, c[:, 1] - sy) - rho
-    zone = r < d
+    d4 = d**4
+    lam = (1.0 + d4) / d4
+    tol = 1e-9 * (abs(sx) + abs(sy) + d + 1.0)  # collision within rounding: no bound
     beta = 1.0
-    if zone.any():
-        s2 = (r[zone] ** 2 - d * d) ** 2
-        beta = float(np.prod(1.0 - (1.0 + d**4) / d**4 * s2 / (s2 + 1.0)))
+    for x, y, rho in obs:
+        r = math.hypot(x - sx, y - sy) - rho
+        if r < d + tol:
+            if r <= tol:
+                return None
+            s2 = (r * r - d * d) ** 2
+            beta *= 1.0 - lam * s2 / (s2 + 1.0)
+    beta = max(0.0, beta * (1.0 - 1e-9))  # a smaller β gives a wider bound
     gk = ((sx - gx) ** 2 + (sy - gy) ** 2) ** k
     ek = gk / (gk + beta) if gk + beta > 0 else 1.0
-    # A margin on the filter's own test: on its edge the whole fleet is passed instead.
-    if not ek < 1.0 - 1e-9 or (r <= 0).any():
+    if not ek < 1.0 - 1e-9:
         return None
-    return float((ek / (1.0 - ek)) ** (1.0 / (2.0 * k)))
+    return (ek / (1.0 - ek)) ** (1.0 / (2.0 * k)) * (1.0 + _SLACK)
 
 
 def reachable_vehicles(
-    index: FleetIndex, pos: np.ndarray, i: int, start, goal, body: float, static_c, static_r, nav
+    index: FleetIndex, pos: np.ndarray, i: int, start, goal, body: float, static, nav
 ) -> np.ndarray | None:
     """Sorted ids of the vehicles (not ``i``) to pass vehicle ``i``'s plan as obstacles.
 
     ``pos`` are the positions the index was built from, ``body`` the vehicles'
-    effective radius (two body radii), ``static_c, static_r`` the static discs with their
-    effective radii, ``nav`` the NavigationConfig.  A
-    superset of the discs the flow filter keeps from the whole live fleet, with more
-    than :data:`~desim.navigation.MANY_OBSTACLES` discs in all (so the flow filters them
-    as it would the whole fleet); None where the caller must pass the whole fleet.
+    effective radius (two body radii), ``static`` the static discs as (x, y, effective
+    radius) tuples, ``nav`` the NavigationConfig.  A superset of the discs the flow
+    filter keeps from the whole live fleet, with more than
+    :data:`~desim.navigation.MANY_OBSTACLES` discs in all with the static ones (so the
+    flow filters them as it would the whole fleet); None where the caller must pass the
+    whole fleet.
     """
     sx, sy = start
     gx, gy = goal
-    d = nav.d
-    near = index.ball(sx, sy, (d + body) * (1.0 + _SLACK))
-    near = np.sort(near[near != i])
-    c = np.concatenate([pos[near], static_c])
-    rho = np.concatenate([np.full(len(near), body), static_r])
-    radius = _eta_radius(sx, sy, gx, gy, c, rho, nav.k, d)
+    d, margin = nav.d, 4.0 * nav.step
+    # Every zone met at the start lies within |start - goal| + d + body of the goal, and
+    # the bound is rarely much wider than |start - goal|: one query usually covers both.
+    dg = math.hypot(sx - gx, sy - gy)
+    extra = margin + d + body
+    guess = (1.25 * dg + 1e-3 * d + extra) * (1.0 + _SLACK)
+    ids = index.ball(gx, gy, guess)
+    pts = pos[ids].tolist()
+    obs = [(x, y, body) for (x, y), j in zip(pts, ids.tolist(), strict=True) if j != i]
+    radius = _eta_radius(sx, sy, gx, gy, obs + static, nav.k, d)
     if radius is None:
         return None
-    reach = (radius + 4.0 * nav.step + d + body) * (1.0 + _SLACK)
-    ids = np.union1d(near, index.ball(gx, gy, reach))
-    if len(ids) + len(static_r) - np.count_nonzero(ids == i) <= MANY_OBSTACLES:
+    if (radius + extra) * (1.0 + _SLACK) > guess:
+        ids = index.ball(gx, gy, (radius + extra) * (1.0 + _SLACK))
+    ids = np.sort(ids[ids != i])
+    if len(ids) + len(static) <= MANY_OBSTACLES:
         # Too few for the flow to filter: it would take them all, so take a few more.
-        ids = np.union1d(ids, index.nearest(sx, sy, MANY_OBSTACLES + 2))
-    return ids[ids != i]
+        near = index.nearest(sx, sy, MANY_OBSTACLES + 2)
+        ids = np.union1d(ids, near[near != i])
+    return ids
