@@ -31,7 +31,7 @@ from desim.motion import plan_horizon
 from desim.navigation import MANY_OBSTACLES, project_goal
 from desim.region import separate_coincident
 from desim.sensing import SMALL_FLEET, SmallSensing
-from desim.spatial import FleetIndex, reachable_vehicles
+from desim.spatial import INDEXED_FLEET, FleetIndex, reachable_vehicles
 
 if TYPE_CHECKING:
     from desim.world import World
@@ -147,6 +147,9 @@ class ArrayPlanner(Planner):
         super().__init__(world)
         self.truth = self.exact  # knowledge is the true positions
         self.index = FleetIndex()
+        q = world.region
+        nx = np.roll(q, -1, axis=0)
+        self.area = 0.5 * abs(float((q[:, 0] * nx[:, 1] - nx[:, 0] * q[:, 1]).sum()))
         r = world.sc.fleet.radius
         c, rho = world.obst_c.tolist(), (world.obst_r + r).tolist()
         self.static = [(x, y, p) for (x, y), p in zip(c, rho, strict=True)]
@@ -196,10 +199,10 @@ class ArrayPlanner(Planner):
         alive = w.alive
         others = int(np.count_nonzero(alive)) - bool(alive[i])
         ids = None
-        if others + len(w.obst_r) > MANY_OBSTACLES:
+        if others > INDEXED_FLEET:
             self.index.update((w.version, alive.tobytes()), w.pos, alive)
             ids = reachable_vehicles(self.index, w.pos, i, start, goal, 2 * r, self.static,
-                                     w.sc.navigation)  # fmt: skip
+                                     w.sc.navigation, self.area)  # fmt: skip
         if ids is None:
             known = alive.copy()
             known[i] = True

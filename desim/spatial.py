@@ -24,7 +24,12 @@ from scipy.spatial import cKDTree
 
 from desim.navigation import MANY_OBSTACLES
 
-__all__ = ["FleetIndex", "reachable_vehicles"]
+__all__ = ["INDEXED_FLEET", "FleetIndex", "reachable_vehicles"]
+
+#: Live vehicles above which the array planner asks the index (below, taking the whole
+#: fleet is cheaper).  Measured per tick with the flow (us, same state, 100 vehicles per
+#: unit area): 300 vehicles 108 indexed / 86 whole, 600: 93 / 85, 1000: 82 / 103.
+INDEXED_FLEET = 800
 
 # Relative slack on the query radii: the tree measures distances its own way, so a disc
 # on the edge of a radius must not be lost to rounding (more discs only cost time).
@@ -36,33 +41,37 @@ class FleetIndex:
 
     ``key`` identifies the fleet state (the world's motion version and live set); the
     tree is rebuilt only when it changes, so one tick of the whole fleet builds it once.
+    Queries answer tree rows (ascending rows are ascending vehicle ids); ``ids`` maps a
+    row to its vehicle, ``pts`` holds its position as Python floats.
     """
 
     def __init__(self) -> None:
         self.key: object = None
         self.tree: cKDTree | None = None
-        self.ids = np.zeros(0, dtype=np.int64)  # global id of each tree point
+        self.ids = np.zeros(0, dtype=np.int64)  # global id of each tree row
+        self.pts: list[list[float]] = []
 
     def update(self, key: object, pos: np.ndarray, alive: np.ndarray) -> None:
         if key == self.key:
             return
         self.ids = np.flatnonzero(alive)
-        self.tree = cKDTree(pos[self.ids]) if len(self.ids) else None
+        live = pos[self.ids]
+        self.tree = cKDTree(live) if len(self.ids) else None
+        self.pts = live.tolist()
         self.key = key
 
-    def ball(self, x: float, y: float, r: float) -> np.ndarray:
-        """Global ids of live vehicles within ``r`` of (x, y) (unsorted)."""
+    def ball(self, x: float, y: float, r: float) -> list[int]:
+        """Ascending tree rows of the live vehicles within ``r`` of (x, y)."""
         if self.tree is None:
-            return self.ids[:0]
-        return self.ids[self.tree.query_ball_point((x, y), r)]
+            return []
+        return self.tree.query_ball_point((x, y), r, return_sorted=True)
 
-    def nearest(self, x: float, y: float, k: int) -> np.ndarray:
-        """Global ids of the ``k`` live vehicles nearest to (x, y) (at most all)."""
+    def nearest(self, x: float, y: float, k: int) -> list[int]:
+        """Tree rows of the ``k`` live vehicles nearest to (x, y) (at most all)."""
         if self.tree is None:
-            return self.ids[:0]
-        k = min(k, len(self.ids))
-        _, idx = self.tree.query((x, y), k=k)
-        return self.ids[np.atleast_1d(idx)]
+            return []
+        _, idx = self.tree.query((x, y), k=min(k, len(self.ids)))
+        return np.atleast_1d(idx).tolist()
 
 
 def _eta_radius(sx, sy, gx, gy, obs, k, d) -> float | None:
@@ -93,7 +102,15 @@ def _eta_radius(sx, sy, gx, gy, obs, k, d) -> float | None:
 
 
 def reachable_vehicles(
-    index: FleetIndex, pos: np.ndarray, i: int, start, goal, body: float, static, nav
+    index: FleetIndex,
+    pos: np.ndarray,
+    i: int,
+    start,
+    goal,
+    body: float,
+    static,
+    nav,
+    area: float = math.inf,
 ) -> np.ndarray | None:
     """Sorted ids of the vehicles (not ``i``) to pass vehicle ``i``'s plan as obstacles.
 
@@ -103,27 +120,32 @@ def reachable_vehicles(
     filter keeps from the whole live fleet, with more than
     :data:`~desim.navigation.MANY_OBSTACLES` discs in all with the static ones (so the
     flow filters them as it would the whole fleet); None where the caller must pass the
-    whole fleet.
+    whole fleet, or should: when the query would cover a quarter of ``area`` (that of
+    Q), the index costs more than it saves (dense fleets of a few hundred).
     """
     sx, sy = start
     gx, gy = goal
     d, margin = nav.d, 4.0 * nav.step
     # Every zone met at the start lies within |start - goal| + d + body of the goal, and
-    # the bound is rarely much wider than |start - goal|: one query usually covers both.
+    # the bound is rarely wider than 4 |start - goal| + d / 4 (in settling random fleets
+    # of the seed's d and k it was 3.3 |start - goal| at the median): one query usually
+    # covers both.
     dg = math.hypot(sx - gx, sy - gy)
     extra = margin + d + body
-    guess = (1.25 * dg + 1e-3 * d + extra) * (1.0 + _SLACK)
-    ids = index.ball(gx, gy, guess)
-    pts = pos[ids].tolist()
-    obs = [(x, y, body) for (x, y), j in zip(pts, ids.tolist(), strict=True) if j != i]
+    guess = (4.0 * dg + 0.25 * d + extra) * (1.0 + _SLACK)
+    if math.pi * guess * guess > 0.25 * area:
+        return None
+    rows = index.ball(gx, gy, guess)
+    ids = index.ids
+    pts = index.pts
+    obs = [(pts[k][0], pts[k][1], body) for k in rows if ids[k] != i]
     radius = _eta_radius(sx, sy, gx, gy, obs + static, nav.k, d)
     if radius is None:
         return None
     if (radius + extra) * (1.0 + _SLACK) > guess:
-        ids = index.ball(gx, gy, (radius + extra) * (1.0 + _SLACK))
-    ids = np.sort(ids[ids != i])
-    if len(ids) + len(static) <= MANY_OBSTACLES:
+        rows = index.ball(gx, gy, (radius + extra) * (1.0 + _SLACK))
+    if len(rows) + len(static) <= MANY_OBSTACLES + 1:
         # Too few for the flow to filter: it would take them all, so take a few more.
-        near = index.nearest(sx, sy, MANY_OBSTACLES + 2)
-        ids = np.union1d(ids, near[near != i])
-    return ids
+        rows = sorted(set(rows).union(index.nearest(sx, sy, MANY_OBSTACLES + 2)))
+    out = ids[rows] if rows else ids[:0]
+    return out[out != i]

@@ -70,7 +70,8 @@ def _same_flow(planner: ArrayPlanner, i: int, goal: np.ndarray) -> None:
         (150, 1.5, (ObstacleConfig(center=(0.75, 0.75), radius=0.1),)),
     ],
 )
-def test_indexed_obstacles_give_the_plans_of_the_whole_fleet(n, side, obstacles):
+def test_indexed_obstacles_give_the_plans_of_the_whole_fleet(n, side, obstacles, monkeypatch):
+    monkeypatch.setattr(planning, "INDEXED_FLEET", 8)  # the index at every size
     w = World(_fleet_scenario(n, side, obstacles), Streams(run_seed_sequence(n)))
     planner = w.planner
     assert isinstance(planner, ArrayPlanner)
@@ -82,7 +83,8 @@ def test_indexed_obstacles_give_the_plans_of_the_whole_fleet(n, side, obstacles)
         _same_flow(planner, i, far)
 
 
-def test_a_start_in_collision_passes_the_whole_fleet():
+def test_a_start_in_collision_passes_the_whole_fleet(monkeypatch):
+    monkeypatch.setattr(planning, "INDEXED_FLEET", 8)
     sc = _fleet_scenario(40, 1.0)
     w = World(sc, Streams(run_seed_sequence(1)))
     w.pos[1] = w.pos[0] + (0.01, 0.0)  # closer than two body radii (0.03)
@@ -96,6 +98,7 @@ def test_a_start_in_collision_passes_the_whole_fleet():
 def test_whole_runs_are_the_same_with_and_without_the_index(monkeypatch):
     obstacles = [ObstacleConfig(center=(0.9, 0.9), radius=0.08)]
     sc = _fleet_scenario(80, 1.8, obstacles, duration=3.0)
+    monkeypatch.setattr(planning, "INDEXED_FLEET", 8)
     fast = simulate(sc, seed=3)
 
     def plain(self, i, start, goal):
