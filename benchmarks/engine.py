@@ -20,7 +20,8 @@ Printed: the load average, per size the median wall time, the bare loop and the 
 the log-log growth slope from the previous size, the peak RSS, and (``--breakdown``, or
 sizes up to 300 without ``--quick``) cProfile's own time summed by module.  With
 ``--previous PATH`` each size also runs on the engine checked out at PATH (another
-PYTHONPATH, same scenario) and the ratio to it is printed.
+PYTHONPATH, same scenario) with its speedup: its ratio to its own bare loop over ours
+(the two run at different moments of a shared machine's load).
 Targets: paper-fig1 60 s within 150 ms median; 100 vehicles within 2 s; 1000 vehicles
 within 5 s; 10,000 within 2 minutes and 2 GB.
 """
@@ -187,7 +188,9 @@ def main() -> None:
         extra = ""
         if args.previous:
             p = run_child(n, argv, args.previous)
-            extra = f" {p['median']:8.3f} {p['median'] / med:7.2f}" if p else f" {'-':>8} {'-':>7}"
+            # Each against its own bare loop: the load changes between the two runs.
+            gain = (p["median"] / p["bare"]) / (med / r["bare"]) if p else 0.0
+            extra = f" {p['median']:8.3f} {gain:7.2f}" if p else f" {'-':>8} {'-':>7}"
         text = " ".join(f"{k}={v:.0%}" for k, v in r["shares"].items() if v >= 0.005)
         tgt = TARGETS.get(n)
         row = f"{n:>6} {med:9.3f} {r['bare']:8.3f} {med / r['bare']:6.1f} {slope:>6} "

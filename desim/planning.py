@@ -138,9 +138,10 @@ class ArrayPlanner(Planner):
     """The tick on numpy arrays and the checked functions of :mod:`desim.geometry`.
 
     With the true positions as knowledge (oracle, no noise) nothing of size n is built
-    per tick: the centroid comes from the shared tessellation and the other vehicles as
-    obstacles from a k-d tree of the live fleet, shared as well (:mod:`desim.spatial`),
-    so a tick of the whole fleet is O(n log n), not O(n²).
+    per tick: the centroid comes from the shared tessellation and, above
+    :data:`~desim.spatial.INDEXED_FLEET` live vehicles, the other vehicles as obstacles
+    from a k-d tree of the live fleet, shared as well (:mod:`desim.spatial`), so a tick
+    of the whole fleet is O(n log n), not O(n²).
     """
 
     def __init__(self, world: World) -> None:

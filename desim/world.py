@@ -311,20 +311,12 @@ class World:
         t = float(self.env.now)
         total = float(tess.total_cost)
         rid = self.run_id
+        # One conversion per array, not two property reads and a float() per value: the
+        # sampler visits every vehicle (10^4 of them at the largest fleets).
+        pos, heading, goal = self.pos.tolist(), self.heading.tolist(), self.goal.tolist()
+        cost = np.where(self.alive, tess.cost, np.nan).tolist()
         rows = [
-            (
-                rid,
-                t,
-                i,
-                float(self.pos[i, 0]),
-                float(self.pos[i, 1]),
-                float(self.heading[i]),
-                float(self.goal[i, 0]),
-                float(self.goal[i, 1]),
-                float(tess.cost[i]) if self.alive[i] else float("nan"),
-                total,
-                self.state_label(i),
-            )
+            (rid, t, i, *pos[i], heading[i], *goal[i], cost[i], total, self.state_label(i))
             for i in range(self.n)
         ]
         self.rec.sample(rows)
