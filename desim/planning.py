@@ -203,7 +203,7 @@ class ArrayPlanner(Planner):
         if others > INDEXED_FLEET:
             self.index.update((w.version, alive.tobytes()), w.pos, alive)
             ids = reachable_vehicles(self.index, w.pos, i, start, goal, 2 * r, self.static,
-                                     w.sc.navigation, self.area)  # fmt: skip
+                                     w.sc.navigation, self.area, others)  # fmt: skip
         if ids is None:
             known = alive.copy()
             known[i] = True

@@ -24,12 +24,16 @@ from scipy.spatial import cKDTree
 
 from desim.navigation import MANY_OBSTACLES
 
-__all__ = ["INDEXED_FLEET", "FleetIndex", "reachable_vehicles"]
+__all__ = ["INDEXED_DISCS", "INDEXED_FLEET", "FleetIndex", "reachable_vehicles"]
 
 #: Live vehicles above which the array planner asks the index (below, taking the whole
 #: fleet is cheaper).  Measured per tick with the flow (us, same state, 100 vehicles per
 #: unit area): 300 vehicles 108 indexed / 86 whole, 600: 93 / 85, 1000: 82 / 103.
 INDEXED_FLEET = 800
+#: Expected discs in the first query above which the whole fleet is passed instead: the
+#: float loop over them then costs more than the numpy pass (1000 vehicles in the unit
+#: square, ~130 discs per query: 1.55x slower per tick indexed).
+INDEXED_DISCS = 64
 
 # Relative slack on the query radii: the tree measures distances its own way, so a disc
 # on the edge of a radius must not be lost to rounding (more discs only cost time).
@@ -111,6 +115,7 @@ def reachable_vehicles(
     static,
     nav,
     area: float = math.inf,
+    live: int = 0,
 ) -> np.ndarray | None:
     """Sorted ids of the vehicles (not ``i``) to pass vehicle ``i``'s plan as obstacles.
 
@@ -120,8 +125,10 @@ def reachable_vehicles(
     filter keeps from the whole live fleet, with more than
     :data:`~desim.navigation.MANY_OBSTACLES` discs in all with the static ones (so the
     flow filters them as it would the whole fleet); None where the caller must pass the
-    whole fleet, or should: when the query would cover a quarter of ``area`` (that of
-    Q), the index costs more than it saves (dense fleets of a few hundred).
+    whole fleet, or should: when the query disc would hold more than
+    :data:`INDEXED_DISCS` of the ``live`` vehicles spread over ``area`` (that of Q), the
+    index and its Python loop cost more than the flow filter's numpy pass over the whole
+    fleet (dense fleets: a thousand vehicles in the unit square).
     """
     sx, sy = start
     gx, gy = goal
@@ -133,7 +140,7 @@ def reachable_vehicles(
     dg = math.hypot(sx - gx, sy - gy)
     extra = margin + d + body
     guess = (4.0 * dg + 0.25 * d + extra) * (1.0 + _SLACK)
-    if math.pi * guess * guess > 0.25 * area:
+    if math.pi * guess * guess * live > INDEXED_DISCS * area:
         return None
     rows = index.ball(gx, gy, guess)
     ids = index.ids
