@@ -126,9 +126,9 @@ def reachable_vehicles(
     :data:`~desim.navigation.MANY_OBSTACLES` discs in all with the static ones (so the
     flow filters them as it would the whole fleet); None where the caller must pass the
     whole fleet, or should: when the query disc would hold more than
-    :data:`INDEXED_DISCS` of the ``live`` vehicles spread over ``area`` (that of Q), the
-    index and its Python loop cost more than the flow filter's numpy pass over the whole
-    fleet (dense fleets: a thousand vehicles in the unit square).
+    :data:`INDEXED_DISCS` and a sixteenth of the ``live`` vehicles spread over ``area``
+    (that of Q), the index and its float loop cost more than the flow filter's numpy
+    pass over the whole fleet (dense fleets: a thousand vehicles in the unit square).
     """
     sx, sy = start
     gx, gy = goal
@@ -140,7 +140,7 @@ def reachable_vehicles(
     dg = math.hypot(sx - gx, sy - gy)
     extra = margin + d + body
     guess = (4.0 * dg + 0.25 * d + extra) * (1.0 + _SLACK)
-    if math.pi * guess * guess * live > INDEXED_DISCS * area:
+    if math.pi * guess * guess * live > max(INDEXED_DISCS, live / 16) * area:
         return None
     rows = index.ball(gx, gy, guess)
     ids = index.ids

@@ -111,8 +111,9 @@ def test_whole_runs_are_the_same_with_and_without_the_index(monkeypatch):
 
 
 def test_a_tick_of_2000_vehicles_visits_only_nearby_vehicles(monkeypatch):
-    """One tick of the whole fleet: no plan is given the whole fleet, and no array of
-    size n x n (or n per vehicle) is built.  Counts, not timings."""
+    """One tick of the whole fleet: plans are given the discs near them, not the whole
+    fleet (at most 1 % of them, for a goal far across Q), and one tree serves them all.
+    Counts, not timings."""
     n = 2000
     w = World(_fleet_scenario(n, math.sqrt(n / 100)), Streams(run_seed_sequence(4)))
     assert isinstance(w.planner, ArrayPlanner)
@@ -123,11 +124,16 @@ def test_a_tick_of_2000_vehicles_visits_only_nearby_vehicles(monkeypatch):
         sizes.append(len(rho))
         return real_flow(sx, sy, tx, ty, c, rho, *args, **kw)
 
-    def refused(*args, **kw):
-        raise AssertionError("a plan took every live vehicle as an obstacle")
+    whole = []
+
+    def counted(self, *args, **kw):  # every live vehicle as an obstacle
+        whole.append(1)
+        return real_whole(self, *args, **kw)
+
+    real_whole = ArrayPlanner.obstacles_for
 
     monkeypatch.setattr(planning, "flow_core", counting_flow)
-    monkeypatch.setattr(ArrayPlanner, "obstacles_for", refused)
+    monkeypatch.setattr(ArrayPlanner, "obstacles_for", counted)
     builds = []
     real_update = FleetIndex.update
 
@@ -141,6 +147,7 @@ def test_a_tick_of_2000_vehicles_visits_only_nearby_vehicles(monkeypatch):
     # ~30 within reach at this density; more for the few whose goal is far at t = 0
     assert len(sizes) == n and np.mean(sizes) < 60 and max(sizes) < n / 10
     assert sum(builds) == 1  # one tree for the whole tick (nothing moved in between)
+    assert len(whole) <= n // 100  # only a goal far across Q may take the whole fleet
 
 
 def _placement_reference(scenario: Scenario, rng: np.random.Generator) -> np.ndarray:
