@@ -42,6 +42,10 @@ __all__ = ["GOAL_EVENT_DISTANCE", "ArrayPlanner", "FloatPlanner", "Planner", "ma
 #: (region units); recording every sensing tick would drown the events table.
 GOAL_EVENT_DISTANCE = 0.02
 
+#: Plans with at most this many obstacle discs are remembered with their inputs (the
+#: key's bytes stay small); larger ones come from fleets too dense to rest anyway.
+_MEMO_DISCS = 256
+
 # (sx, sy, tx, ty, centres, radii, tuples): the inputs of a vehicle's last plan
 FlowArgs = tuple[float, float, float, float, "np.ndarray | None", object, "list | None"]
 
@@ -148,6 +152,8 @@ class ArrayPlanner(Planner):
         super().__init__(world)
         self.truth = self.exact  # knowledge is the true positions
         self.index = FleetIndex()
+        self._memo: list[tuple[tuple, FlowPath] | None] = [None] * world.n
+        self.memo_hits = 0  # plans reused from unchanged inputs (tests, benchmarks)
         q = world.region
         nx = np.roll(q, -1, axis=0)
         self.area = 0.5 * abs(float((q[:, 0] * nx[:, 1] - nx[:, 0] * q[:, 1]).sum()))
@@ -177,8 +183,21 @@ class ArrayPlanner(Planner):
             centres, radii = self.obstacles_for(i, P, known)
             c, rho = np.asarray(centres, float).reshape(-1, 2), np.asarray(radii, float)
         self._flow_args[i] = (sx, sy, tx, ty, c, rho, None)
+        key = None
+        if len(rho) <= _MEMO_DISCS:
+            # The flow is a pure function of these: bit for bit the same inputs (a vehicle
+            # at rest among resting neighbours) give the same path, so reuse it.  Bytes,
+            # not floats, so that -0.0 and 0.0 stay apart.
+            key = (P[i].tobytes(), target.tobytes(), c.tobytes(), rho.tobytes(), horizon)
+            memo = self._memo[i]
+            if memo is not None and memo[0] == key:
+                self.memo_hits += 1
+                self._adopt(i, memo[1], wp is not None, *goal.tolist())
+                return memo[1]
         path = flow_core(sx, sy, tx, ty, c, rho, w.sc.navigation, self.edges,
                          horizon=horizon)  # fmt: skip
+        if key is not None:
+            self._memo[i] = (key, path)
         self._adopt(i, path, wp is not None, *goal.tolist())
         return path
 

@@ -184,3 +184,24 @@ def test_grid_placement_keeps_the_points_of_the_plain_one(n):
         a = initial_positions(sc, np.random.default_rng(seed))
         b = _placement_reference(sc, np.random.default_rng(seed))
         assert a.tobytes() == b.tobytes()
+
+
+def test_remembered_plans_are_the_plans(monkeypatch):
+    """A plan whose inputs are the same bytes as last time is reused: same run."""
+    sc = _fleet_scenario(60, 0.8, duration=6.0)
+    monkeypatch.setattr(planning, "INDEXED_FLEET", 8)
+    worlds = []
+    real_build = planning.ArrayPlanner.__init__
+
+    def keep(self, world):
+        real_build(self, world)
+        worlds.append(self)
+
+    monkeypatch.setattr(planning.ArrayPlanner, "__init__", keep)
+    fast = simulate(sc, seed=5)
+    assert worlds[-1].memo_hits > 0
+    monkeypatch.setattr(planning, "_MEMO_DISCS", -1)  # nothing remembered
+    slow = simulate(sc, seed=5)
+    assert worlds[-1].memo_hits == 0
+    assert fast.run["event_digest"] == slow.run["event_digest"]
+    assert fast.final_positions.tobytes() == slow.final_positions.tobytes()
