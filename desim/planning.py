@@ -43,8 +43,9 @@ __all__ = ["GOAL_EVENT_DISTANCE", "ArrayPlanner", "FloatPlanner", "Planner", "ma
 GOAL_EVENT_DISTANCE = 0.02
 
 #: Plans with at most this many obstacle discs are remembered with their inputs (the
-#: key's bytes stay small); larger ones come from fleets too dense to rest anyway.
-_MEMO_DISCS = 256
+#: indexed plans of large fleets carry 20-30); with more, the whole fleet is passed, the
+#: key costs more and hits less (100 vehicles in the unit square: 5 % more CPU a run).
+_MEMO_DISCS = 64
 
 # (sx, sy, tx, ty, centres, radii, tuples): the inputs of a vehicle's last plan
 FlowArgs = tuple[float, float, float, float, "np.ndarray | None", object, "list | None"]
