@@ -153,7 +153,7 @@ class ArrayPlanner(Planner):
         super().__init__(world)
         self.truth = self.exact  # knowledge is the true positions
         self.index = FleetIndex()
-        self._memo: list[tuple[tuple, FlowPath] | None] = [None] * world.n
+        self._memo: list[tuple[tuple, FlowPath] | None] = [None] * (2 * world.n)
         self.memo_hits = 0  # plans reused from unchanged inputs (tests, benchmarks)
         q = world.region
         nx = np.roll(q, -1, axis=0)
@@ -190,7 +190,10 @@ class ArrayPlanner(Planner):
             # at rest among resting neighbours) give the same path, so reuse it.  Bytes,
             # not floats, so that -0.0 and 0.0 stay apart.
             key = (P[i].tobytes(), target.tobytes(), c.tobytes(), rho.tobytes(), horizon)
-            memo = self._memo[i]
+            # One slot per kind of tick: ticks with a detector sample (full plans) and
+            # those without (cut at the horizon) alternate, and would evict each other.
+            slot = 2 * i + (horizon == math.inf)
+            memo = self._memo[slot]
             if memo is not None and memo[0] == key:
                 self.memo_hits += 1
                 self._adopt(i, memo[1], wp is not None, *goal.tolist())
@@ -198,7 +201,7 @@ class ArrayPlanner(Planner):
         path = flow_core(sx, sy, tx, ty, c, rho, w.sc.navigation, self.edges,
                          horizon=horizon)  # fmt: skip
         if key is not None:
-            self._memo[i] = (key, path)
+            self._memo[slot] = (key, path)
         self._adopt(i, path, wp is not None, *goal.tolist())
         return path
 
