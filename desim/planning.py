@@ -32,7 +32,8 @@ from desim.motion import plan_horizon
 from desim.navigation import project_goal
 from desim.region import separate_coincident
 from desim.sensing import SmallSensing
-from desim.sizes import SMALL_FLEET
+from desim.sizes import MEMO_DISCS, SMALL_FLEET
+from desim.spatial import INDEXED_FLEET, FleetIndex, reachable_vehicles
 
 if TYPE_CHECKING:
     from desim.world import World
@@ -116,13 +117,21 @@ class Planner:
         self._flow_args[i] = args
         res = flow_arrays(*args, self.w.sc.navigation, self.edges, horizon)
         if res[2] == CUT:
-            pts = res[0]
-            pts.flags.writeable = False
-            self._adopt(i, pts, res[1], True, False, to_waypoint, gx, gy)
-            return res
-        path = as_flow_path(res, self._tol)
-        self._adopt(i, path.points, path.length, False, path.stalled, to_waypoint, gx, gy)
-        return path
+            res[0].flags.writeable = False
+            out: FlowPath | FlowResult = res
+        else:
+            out = as_flow_path(res, self._tol)
+        self._adopt_plan(i, out, to_waypoint, gx, gy)
+        return out
+
+    def _adopt_plan(self, i: int, plan: FlowPath | FlowResult, to_waypoint: bool,
+                    gx: float, gy: float) -> None:  # fmt: skip
+        """:meth:`_adopt` of what :meth:`_flow` returned (a plan computed now or reused)."""
+        if type(plan) is FlowPath:
+            self._adopt(i, plan.points, plan.length, False, plan.stalled, to_waypoint, gx, gy)
+        else:
+            pts, length = plan[0], plan[1]  # type: ignore[index]
+            self._adopt(i, pts, length, True, False, to_waypoint, gx, gy)
 
     def complete_plan(self, i: int) -> np.ndarray:
         """The full plan of which vehicle i's cut plan is the start (``Plans.extend``).
@@ -168,23 +177,100 @@ class Planner:
 
 
 class ArrayPlanner(Planner):
-    """The tick on numpy arrays and the checked functions of :mod:`desim.geometry`."""
+    """The tick on numpy arrays and the checked functions of :mod:`desim.geometry`.
+
+    With the true positions as knowledge (oracle, no noise) nothing of size n is built
+    per tick: the centroid comes from the shared tessellation and, above
+    :data:`~desim.spatial.INDEXED_FLEET` live vehicles, the other vehicles as obstacles
+    from a k-d tree of the live fleet, shared as well (:mod:`desim.spatial`), so a tick
+    of the whole fleet is O(n log n), not O(n²).
+    """
+
+    def __init__(self, world: World) -> None:
+        super().__init__(world)
+        self.truth = self.exact  # knowledge is the true positions
+        self.index = FleetIndex()
+        self._memo: list[tuple[tuple, FlowPath | FlowResult] | None] = [None] * (2 * world.n)
+        self.memo_hits = 0  # plans reused from unchanged inputs (tests, benchmarks)
+        q = world.region
+        nx = np.roll(q, -1, axis=0)
+        self.area = 0.5 * abs(float((q[:, 0] * nx[:, 1] - nx[:, 0] * q[:, 1]).sum()))
+        r = world.sc.fleet.radius
+        c, rho = world.obst_c.tolist(), (world.obst_r + r).tolist()
+        self.static = [(x, y, p) for (x, y), p in zip(c, rho, strict=True)]
 
     def plan(self, i: int, horizon: float = math.inf) -> FlowPath | FlowResult:
         w = self.w
-        P, known = w.measure(i)
-        centroid = self.centroid_of(i, P, known)
+        known: np.ndarray | None
+        if self.truth and w.alive[i]:
+            # What measure() would give: P = the truth, known = the live set (and i).
+            P, known = w.pos, None
+            centroid = self._shared_centroid(i, P)
+        else:
+            P, known = w.measure(i)
+            centroid = self.centroid_of(i, P, known)
         r = w.sc.fleet.radius
         goal = project_goal(centroid, w.obst_c, w.obst_r + r) if len(w.obst_r) else centroid
         w.goal[i] = goal
         wp = w.waypoint[i]
         target = goal if wp is None else wp
         w.target[i] = target
-        centres, radii = self.obstacles_for(i, P, known)
-        c, rho = np.asarray(centres, float).reshape(-1, 2), np.asarray(radii, float)
         sx, sy, tx, ty = P[i].tolist() + target.tolist()
+        if known is None:
+            c, rho = self.indexed_obstacles(i, (sx, sy), (tx, ty))
+        else:
+            centres, radii = self.obstacles_for(i, P, known)
+            c, rho = np.asarray(centres, float).reshape(-1, 2), np.asarray(radii, float)
         gx, gy = goal.tolist()
-        return self._flow(i, (sx, sy, tx, ty, c, rho), horizon, wp is not None, gx, gy)
+        args = (sx, sy, tx, ty, c, rho)
+        if len(rho) > MEMO_DISCS:
+            return self._flow(i, args, horizon, wp is not None, gx, gy)
+        # The flow is a pure function of these: bit for bit the same inputs (a vehicle
+        # at rest among resting neighbours) give the same path, so reuse it.  Bytes,
+        # not floats, so that -0.0 and 0.0 stay apart.
+        key = (P[i].tobytes(), target.tobytes(), c.tobytes(), rho.tobytes(), horizon)
+        # One slot per kind of tick: ticks with a detector sample (full plans) and
+        # those without (cut at the horizon) alternate, and would evict each other.
+        slot = 2 * i + (horizon == math.inf)
+        memo = self._memo[slot]
+        if memo is not None and memo[0] == key:
+            self.memo_hits += 1
+            self._flow_args[i] = args
+            self._adopt_plan(i, memo[1], wp is not None, gx, gy)
+            return memo[1]
+        plan = self._flow(i, args, horizon, wp is not None, gx, gy)
+        self._memo[slot] = (key, plan)
+        return plan
+
+    def _shared_centroid(self, i: int, P: np.ndarray) -> np.ndarray:
+        """:meth:`centroid_of` for a live vehicle that knows the truth: its shared cell."""
+        c = self.w.tessellation().centroid[i]
+        if not np.all(np.isfinite(c)):
+            c = P[i]  # an empty cell, as in centroid_of
+        return np.array(c, dtype=float)
+
+    def indexed_obstacles(self, i: int, start, goal) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`obstacles_for` with the truth as knowledge, from the shared index.
+
+        The discs the flow can reach (:func:`desim.spatial.reachable_vehicles`) instead of
+        every live vehicle: the flow keeps the same ones, so the plan is the same.
+        """
+        w = self.w
+        r = w.sc.fleet.radius
+        alive = w.alive
+        others = int(np.count_nonzero(alive)) - bool(alive[i])
+        ids = None
+        if others > INDEXED_FLEET:
+            self.index.update((w.version, alive.tobytes()), w.pos, alive)
+            ids = reachable_vehicles(self.index, w.pos, i, start, goal, 2 * r, self.static,
+                                     w.sc.navigation, self.area, others)  # fmt: skip
+        if ids is None:
+            known = alive.copy()
+            known[i] = True
+            return self.obstacles_for(i, w.pos, known)
+        centres = np.concatenate([w.pos[ids], w.obst_c])
+        radii = np.concatenate([np.full(len(ids), 2 * r), w.obst_r + r])
+        return centres, radii
 
     def centroid_of(self, i: int, P: np.ndarray, known: np.ndarray) -> np.ndarray:
         """Centroid of V_i as vehicle i computes it from its knowledge (seed II.C)."""

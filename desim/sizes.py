@@ -13,7 +13,10 @@ __all__ = [
     "BEACON_TABLE_MAX",
     "CUTOFFS",
     "DIRECT_CELLS",
+    "INDEXED_DISCS",
+    "INDEXED_FLEET",
     "MANY_OBSTACLES",
+    "MEMO_DISCS",
     "SCALAR_CHECKS",
     "SCALAR_MOTION",
     "SMALL_FLEET",
@@ -37,6 +40,19 @@ SCALAR_CHECKS = 8
 #: Above this many vehicles the (n, n) beacon tables are not kept (desim.knowledge).
 BEACON_TABLE_MAX = 2000
 
+#: Live vehicles above which the array planner takes the other vehicles from the fleet's
+#: k-d tree (desim.spatial): per tick with the flow, 100 vehicles per unit area, 300
+#: vehicles 108 us indexed / 86 whole, 600: 93 / 85, 1000: 82 / 103.
+INDEXED_FLEET = 800
+#: Expected discs in the first index query above which the whole fleet is passed: the
+#: float loop over them then costs more than the numpy pass (1000 vehicles in the unit
+#: square, ~130 discs per query: 1.55x slower per tick indexed).
+INDEXED_DISCS = 64
+#: Plans with at most this many obstacle discs are remembered with their inputs and
+#: reused when the inputs repeat (desim.planning.ArrayPlanner); with more the key costs
+#: more and hits less (100 vehicles in the unit square: 5 % more CPU a run).
+MEMO_DISCS = 64
+
 #: name -> (value, why): the table the constants above make.
 CUTOFFS: dict[str, tuple[int, str]] = {
     "SMALL_FLEET": (SMALL_FLEET, "per-vehicle compiled tick beats whole-fleet arrays"),
@@ -45,4 +61,7 @@ CUTOFFS: dict[str, tuple[int, str]] = {
     "SCALAR_MOTION": (SCALAR_MOTION, "scalar Python beats numpy per-call overhead (~3x)"),
     "SCALAR_CHECKS": (SCALAR_CHECKS, "scalar Python beats numpy per-call overhead"),
     "BEACON_TABLE_MAX": (BEACON_TABLE_MAX, "(n, n) beacon tables grow as n²: memory"),
+    "INDEXED_FLEET": (INDEXED_FLEET, "a k-d tree query beats passing the whole fleet"),
+    "INDEXED_DISCS": (INDEXED_DISCS, "dense queries: the numpy pass beats the float loop"),
+    "MEMO_DISCS": (MEMO_DISCS, "remembering larger plans costs more than it saves"),
 }
