@@ -31,6 +31,7 @@ import simpy
 from desim.channel import Envelope, receive
 from desim.geometry import neighbours
 from desim.movecost import move_cost_line1, move_cost_line2
+from desim.region import separate_coincident
 from protocol import machine as _machine
 from protocol import messages as proto
 from protocol.fsm import VARIANTS
@@ -217,7 +218,11 @@ class ProtocolDriver:
         P, known = w.measure(me)
         known = known.copy()
         known[peer] = True  # the peer is known from its message even if unheard
-        nb = neighbours(P, w.region, np.flatnonzero(known))[me]
+        active = np.flatnonzero(known)
+        # Known positions may coincide (vehicles that never heard each other met; noisy
+        # measurements clamped onto one vertex): they share the cell, as in the planner.
+        P = separate_coincident(P, w.region, active)
+        nb = neighbours(P, w.region, active)[me]
         return P, sorted({me, peer, *nb})
 
     def helper_term(self, j: int, p_star: np.ndarray) -> float:

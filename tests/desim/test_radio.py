@@ -90,3 +90,26 @@ def test_the_monitor_sees_every_copy_in_flight_and_its_end():
     assert flying >= in_flight
     assert flying <= in_flight + sum(len(q.items) for q in world.channel.inboxes)
     assert np.isfinite(world.tessellation().total_cost)
+
+
+def test_the_cost_terms_take_coincident_known_positions() -> None:
+    # eq. (5) from a vehicle's measured positions, two of which coincide (vehicles that
+    # never heard each other met): the pair shares its cell instead of raising.
+    from desim.radio import ProtocolDriver
+
+    sc = scenarios.load("paper-fig5", ["timing.duration=1"])
+    world = build_world(sc, run_seed_sequence(0))
+    P = np.array(world.pos, dtype=float)
+    P[2] = P[1]  # vehicles 1 and 2 measured on one point
+    everyone = np.ones(len(P), dtype=bool)
+    world.measure = lambda i: (P, everyone)  # type: ignore[method-assign]
+    p_star = np.array([0.5, 0.5])
+    line1 = ProtocolDriver(world, 0, enabled=True).requester_term(1, p_star)
+    line2 = ProtocolDriver(world, 1, enabled=True).helper_term(0, p_star)
+    assert np.isfinite(line1) and np.isfinite(line2)
+    apart = P.copy()
+    apart[2] += [1e-7, 0.0]  # a hair apart: the same terms, to within about that hair
+    world.measure = lambda i: (apart, everyone)  # type: ignore[method-assign]
+    assert ProtocolDriver(world, 0, enabled=True).requester_term(1, p_star) == pytest.approx(
+        line1, abs=1e-5
+    )
