@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import math
 from math import sqrt as _sqrt
+from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -32,6 +33,7 @@ __all__ = [
     "MAX_FLOW_STEPS",
     "MAX_K",
     "MIN_K",
+    "SETTLE_KAPPA",
     "NavigationConfig",
     "check_obstacles",
     "check_point",
@@ -42,6 +44,7 @@ __all__ = [
     "field_at",
     "obstacle_tuples",
     "project_goal",
+    "rest_distance",
 ]
 
 MANY_OBSTACLES = 8  # above this many obstacles, a numpy pre-filter picks the nearby ones
@@ -75,6 +78,36 @@ class NavigationConfig(BaseModel):
     step: float = Field(0.01, strict=True, gt=0, allow_inf_nan=False, description="max flow step")
     goal_tolerance: float = Field(1e-3, strict=True, gt=0, allow_inf_nan=False)
     max_steps: int = Field(2000, strict=True, ge=1, le=MAX_FLOW_STEPS)
+    #: The rest distance, under which a vehicle holds still (:func:`rest_distance`):
+    #: ``"fixed"`` is ``goal_tolerance``; ``"fleet"`` shrinks it with the cell size.
+    settle: Literal["fixed", "fleet"] = "fleet"
+
+
+#: κ of the ``"fleet"`` settling rule, rest = min(goal_tolerance, κ √|Q| / n): 2e-4 at
+#: n = 100 on the unit square, the largest rest distance measured to end within 0.5 % of
+#: the best configuration there (README, "Convergence"; ``benchmarks/convergence.py``).
+SETTLE_KAPPA = 0.02
+
+
+def rest_distance(config: NavigationConfig, area: float, n: int) -> float:
+    """The distance under which a vehicle at its goal holds still (desim.vehicles.Plans).
+
+    A fleet whose every goal is nearer than this freezes.  Near a centroidal
+    configuration Lloyd's map contracts its slowest modes by 1 - O(1/n) a step, so the
+    fleet freezes where the offsets, (1 - λ) times the distance to the fixed point, fall
+    under the rest distance r: about r n from it, at an excess cost that grows as
+    (r n)², relative to J ~ |Q|² / n (README, "What we found": convergence).  Holding
+    that excess fixed needs r ∝ mean cell area / √|Q| = √|Q| / n, not r ∝ √(cell area).
+    ``"fixed"`` keeps ``goal_tolerance`` whatever n; ``"fleet"`` uses κ √|Q| / n
+    (:data:`SETTLE_KAPPA`), capped at ``goal_tolerance`` (small fleets, among them the
+    seed's three-vehicle figures, are unchanged) and floored at 1e-6 √|Q| (the
+    navigation lengths' floor).  Every vehicle knows n and Q, so the rule needs no
+    measurement.
+    """
+    if config.settle == "fixed":
+        return config.goal_tolerance
+    root = math.sqrt(area)
+    return min(config.goal_tolerance, max(SETTLE_KAPPA * root / max(n, 1), 1e-6 * root))
 
 
 # ---------------------------------------------------------------- validation

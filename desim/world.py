@@ -19,6 +19,7 @@ from desim.flow import FlowPath
 from desim.geometry import Tessellation, tessellate
 from desim.knowledge import Knowledge
 from desim.motion import FleetMotion
+from desim.navigation import rest_distance
 from desim.planning import Planner, make_planner
 from desim.recording import Recorder
 from desim.region import separate_coincident
@@ -114,7 +115,9 @@ class World:
         self.waypoint: list[np.ndarray | None] = [None] * n
         self.stalled = np.zeros(n, dtype=bool)  # planner found a trap (p~* != p*)
         self.path_length = np.zeros(n)
-        self.plans = Plans(n, rest=scenario.navigation.goal_tolerance)
+        q, nxt = self.region, np.roll(self.region, -1, axis=0)
+        area = 0.5 * abs(float((q[:, 0] * nxt[:, 1] - nxt[:, 0] * q[:, 1]).sum()))
+        self.plans = Plans(n, rest=rest_distance(scenario.navigation, area, n))
         # Motion is stepped on demand (desim.motion), whenever the world is looked at.
         self.motion = FleetMotion(scenario, pos, heading, self.plans, self.normals, self.offsets)
         self._tess: tuple[tuple[int, bytes], Tessellation] | None = None

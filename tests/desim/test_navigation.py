@@ -172,3 +172,47 @@ def test_project_goal():
     np.testing.assert_array_equal(project_goal([0.2, 0.2], c, r), [0.2, 0.2])  # outside
     np.testing.assert_allclose(project_goal([0.5, 0.5], c, r), [0.6, 0.5])  # at a centre: +x
     np.testing.assert_array_equal(project_goal([0.2, 0.2], NONE_C, NONE_R), [0.2, 0.2])
+
+
+# ------------------------------------------------------------- the rest distance
+
+
+def test_rest_distance_fixed_is_the_tolerance_and_fleet_shrinks_as_one_over_n():
+    from desim.navigation import SETTLE_KAPPA, NavigationConfig, rest_distance
+
+    fixed = NavigationConfig(settle="fixed")
+    fleet = NavigationConfig()
+    assert fleet.settle == "fleet"  # the default
+    assert rest_distance(fixed, 1.0, 200) == fixed.goal_tolerance
+    # small fleets (the seed's three-vehicle figures) keep goal_tolerance
+    assert rest_distance(fleet, 1.0, 3) == fleet.goal_tolerance
+    assert rest_distance(fleet, 1.0, 100) == pytest.approx(SETTLE_KAPPA / 100)
+    assert rest_distance(fleet, 4.0, 100) == pytest.approx(2 * SETTLE_KAPPA / 100)
+    assert rest_distance(fleet, 1.0, 10**9) == pytest.approx(1e-6)  # the length floor
+
+
+def _settled_run(n: int, settle: str):
+    from desim.engine import build_world, run_seed_sequence
+    from scenarios import load
+
+    sc = load("random", [f"fleet.count={n}", f"navigation.settle={settle}",
+                         "recording.interval=60.0"])  # fmt: skip
+    w = build_world(sc, run_seed_sequence(sc.seed))
+    start = w.pos.copy()
+    w.env.run(until=sc.timing.duration)
+    return start, float(w.tessellation().total_cost), bool(w.plans.active.any())
+
+
+@pytest.mark.parametrize("n", [50, 100])
+def test_fault_free_fleet_ends_within_half_a_percent_of_the_best_configuration(n):
+    """The ``fleet`` rest distance lets Lloyd's slow modes settle (README, convergence):
+    the run's final cost is within 0.5 % of the best configuration the solver reaches
+    from the same start, and the fleet is at rest at the end (plans reused again)."""
+    from analysis.optimum import lloyd
+
+    start, cost, moving = _settled_run(n, "fleet")
+    _, best, _, _ = lloyd(start, np.ones(n, bool), max_iter=20000, tol=1e-10)
+    assert cost <= 1.005 * best, cost / best
+    assert not moving
+    if n == 100:  # the fixed rule freezes 2.3 % above it: the test tells the rules apart
+        assert _settled_run(n, "fixed")[1] > 1.02 * best

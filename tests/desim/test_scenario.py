@@ -85,6 +85,7 @@ FAULT = {"vehicle": 0, "kind": "stuck", "start": 1.0}
         ("protocol.variant", "seed", ("protocol", "variant")),
         ("detector.alpha", 1.0, ("detector", "alpha")),
         ("navigation.k", 0.0, ("navigation", "k")),
+        ("navigation.settle", "loose", ("navigation", "settle")),
         # a typo is an error naming it, at any depth
         ("timming", {"duration": 1.0}, ("timming",)),
         ("fleet.cout", 3, ("fleet", "cout")),
