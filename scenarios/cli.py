@@ -833,8 +833,8 @@ def _parser() -> argparse.ArgumentParser:
     c.add_argument(
         "--exit-on-waypoint",
         action="store_true",
-        help="helpers stop moving to their waypoint once near it (as in the seed paper's "
-        "simulations) instead of when it is reached",
+        help="helpers leave MovingToWaypoint once near their waypoint (the seed's proposal, "
+        "VI.A.2) instead of after the fixed waiting period its simulations used",
     )
     c.add_argument(
         "--no-symmetry",
