@@ -305,6 +305,9 @@ def flow_core(sx, sy, gx, gy, c, rho, config, poly, tuples=None, horizon=math.in
     (:func:`_escape`), then follow the flow (:func:`_integrate`).
     """
     d, h_max = config.d, config.step
+    short = _short_jump(sx, sy, gx, gy, c, rho, config, poly, tuples)
+    if short is not None:
+        return short
     if len(rho) > MANY_OBSTACLES:
         c, rho = _reachable(sx, sy, gx, gy, c, rho, config.k, d, margin=4.0 * h_max)
         tuples = None
@@ -318,6 +321,36 @@ def flow_core(sx, sy, gx, gy, c, rho, config, poly, tuples=None, horizon=math.in
     if not _escape(path, local, gx, gy, poly, 0.5 * min(h_max, d), len(rho) + 1):
         return path.done(gx, gy, config.goal_tolerance, True, 0)
     return _integrate(path, local, gx, gy, config, poly, horizon * horizon)
+
+
+def _short_jump(sx, sy, gx, gy, c, rho, config, poly, tuples) -> FlowPath | None:
+    """The path :func:`flow_core` returns for a goal within one step and within
+    ``goal_tolerance`` of a start that is inside Q and clear of every obstacle, or None.
+
+    There the escape does nothing and the integrator's first test jumps straight to
+    the goal, so the result is ``[start, goal]``, bit for bit, without building the
+    obstacle filters.  A settling fleet plans mostly such moves (every vehicle, every
+    sensing tick, once anyone moved), which made them most of its CPU.
+    """
+    tol = config.goal_tolerance
+    if poly is not None:
+        if _project(poly, sx, sy) != (sx, sy):
+            return None
+        gx, gy = _project(poly, gx, gy)
+    dg = math.hypot(gx - sx, gy - sy)
+    if dg > config.step or dg > tol:
+        return None
+    # Clear: the escape's test (distance minus radius > 0); a near-contact margin for the
+    # array test keeps rounding differences with that scalar test out of the decision.
+    if tuples is not None:
+        if any(math.hypot(sx - cx, sy - cy) - p <= 0.0 for cx, cy, p, _ in tuples):
+            return None
+    elif len(rho) and float((np.hypot(c[:, 0] - sx, c[:, 1] - sy) - rho).min()) <= 1e-9:
+        return None
+    path = _Path(sx, sy)
+    if dg > 0.0:
+        path.move(gx, gy)
+    return path.done(gx, gy, tol, False, 0)
 
 
 class _Path:

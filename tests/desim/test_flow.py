@@ -225,3 +225,36 @@ def test_flow_path_invariants(start, goal, obs, k):
         assert (clearance(pts, c, r) > -1e-12).all()
         values = eta(pts, path.goal, c, r, k, D)
         assert (np.diff(values) <= 1e-9).all()
+
+
+def test_short_jump_is_bit_identical_to_the_integrator(monkeypatch):
+    """flow_core's straight jump for a goal within one step and goal_tolerance of a
+    clear start (desim.flow._short_jump) returns exactly what the escape and the
+    integrator return, near obstacles, near contact and on the boundary."""
+    import desim.flow as flow
+    from desim.navigation import NavigationConfig, obstacle_tuples
+
+    cfg = NavigationConfig()
+    poly = flow.region_edges(np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]))
+    rng = np.random.default_rng(7)
+    taken = 0
+    for trial in range(600):
+        m = int(rng.integers(0, 14))
+        s = rng.uniform(-0.01, 1.01, 2) if trial % 5 == 0 else rng.uniform(0.0, 1.0, 2)
+        g = s + rng.normal(0.0, 6e-4, 2)
+        c = s + rng.normal(0.0, 0.06, (m, 2))
+        rho = rng.uniform(0.01, 0.06, m)
+        if trial % 7 == 0 and m:  # touching the first obstacle, up to rounding
+            rho[0] = float(np.hypot(*(s - c[0])))
+        tuples = obstacle_tuples(c, rho, cfg.d) if m <= 8 and trial % 2 else None
+        args = (*s.tolist(), *g.tolist(), c, rho, cfg, poly, tuples)
+        fast = flow.flow_core(*args)
+        taken += flow._short_jump(*args) is not None
+        with monkeypatch.context() as mp:
+            mp.setattr(flow, "_short_jump", lambda *a: None)
+            slow = flow.flow_core(*args)
+        assert fast.points.tobytes() == slow.points.tobytes(), trial
+        assert (fast.length, fast.converged, fast.stalled, fast.steps) == (
+            slow.length, slow.converged, slow.stalled, slow.steps), trial  # fmt: skip
+        assert fast.goal.tobytes() == slow.goal.tobytes()
+    assert 100 < taken < 600  # both branches exercised
