@@ -113,6 +113,9 @@ MEANINGS = {
     "obstacles[].radius": "disc radius (region units)",
     "navigation.goal_tolerance": "a plan ends this close to its goal (region units)",
     "navigation.max_steps": "most flow steps of one plan",
+    "navigation.settle": "`fixed`: a vehicle rests within `goal_tolerance` of its goal; "
+    "`fleet`: within min(goal_tolerance, 0.02 sqrt(area) / n), so large fleets do not "
+    "freeze along Lloyd's slow modes (docs/architecture.md)",
     "timing.duration": "simulated run length (s)",
     "timing.sensing_period": "period of each vehicle's sense-plan-move tick (s)",
     "timing.sensing_phase": "`aligned`: every vehicle ticks at once; `random`: own phases",

@@ -188,7 +188,10 @@ def test_grid_placement_keeps_the_points_of_the_plain_one(n):
 
 def test_remembered_plans_are_the_plans(monkeypatch):
     """A plan whose inputs are the same bytes as last time is reused: same run."""
+    # The seed's fixed rest distance: the fleet comes to rest within the run, so inputs
+    # repeat (the fleet-size rule of navigation.settle keeps 60 vehicles moving longer).
     sc = _fleet_scenario(60, 0.8, duration=6.0)
+    sc = sc.model_copy(update={"navigation": sc.navigation.model_copy(update={"settle": "fixed"})})
     monkeypatch.setattr(planning, "INDEXED_FLEET", 8)
     worlds = []
     real_build = planning.ArrayPlanner.__init__
