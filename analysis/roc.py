@@ -29,9 +29,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from scipy.stats import binom
 
-from desim.detector import DetectorConfig
+from desim.detector import DetectorConfig, lower_tail_table
 from desim.outcomes import blockages
 
 __all__ = ["GRID", "configs", "plot_roc", "replay", "roc_table", "run_scores"]
@@ -86,7 +85,7 @@ def replay(a: dict[str, np.ndarray], cfg: DetectorConfig) -> np.ndarray:
     csum = np.concatenate([[0], np.cumsum(ok)])  # csum[j] = pairs 1..j
     j = np.arange(N, n)
     k = csum[j] - csum[j - N]
-    table = binom.cdf(np.arange(N + 1), N, 0.5)
+    table = np.asarray(lower_tail_table(N))  # the online detectors' table
     faulty[N:] = (table[k] < cfg.alpha) & (a["distance"][N:] > cfg.threshold)
     return faulty
 

@@ -39,9 +39,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.stats import binom
 
-from desim.detector import DetectorConfig, DetectorSample, SignTestDetector
+from desim.detector import DetectorConfig, DetectorSample, SignTestDetector, lower_tail_table
 
 __all__ = ["MotionTestDetector", "commanded_displacement", "is_short", "make_detector"]
 
@@ -107,7 +106,7 @@ class MotionTestDetector:
             raise ValueError(f"config must be a DetectorConfig, got {type(config).__name__}")
         self.config = config
         n = config.window
-        self._table: list[float] = binom.cdf(np.arange(n + 1), n, 0.5).tolist()
+        self._table: list[float] = lower_tail_table(n)  # the sign test's own table
         self._ring = [True] * n
         self.reset()
 
